@@ -1,0 +1,12 @@
+"""rtrl: real-time reinforcement learning (Ramstedt & Pal, NeurIPS 2019).
+
+Layers, top to bottom (each may import only those above it): ``rtrl.wrappers``,
+``rtrl.envs``, ``rtrl.nn``, ``rtrl.buffers``, ``rtrl.agents``, ``rtrl.training``,
+``rtrl.cli``. See ``DESIGN.md`` for the semantics.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

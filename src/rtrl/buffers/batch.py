@@ -1,0 +1,31 @@
+"""The typed batch of transitions that replay memories produce and agents consume."""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Union
+
+import torch
+
+Observation = Union[torch.Tensor, dict[str, torch.Tensor]]
+
+
+class Batch(NamedTuple):
+    """A batch of ``B`` transitions ``(x_t, a_t, r_t, x_{t+1})``, tensors on the agent's device.
+
+    Attributes:
+        obs: ``(B, *obs_shape)`` observations ``x_t`` (or a dict of such tensors).
+        action: ``(B, action_dim)`` float32 actions chosen at ``x_t``.
+        reward: ``(B,)`` float32 raw (unscaled) rewards ``r_t``.
+        next_obs: ``(B, *obs_shape)`` observations ``x_{t+1}``; at a truncation, the real
+            final observation (never the reset one).
+        terminated: ``(B,)`` float32, 1.0 where ``x_{t+1}`` is terminal (no bootstrap).
+        truncated: ``(B,)`` float32, 1.0 where the episode was cut by a time limit
+            (bootstrap through it; kept for diagnostics).
+    """
+
+    obs: Observation
+    action: torch.Tensor
+    reward: torch.Tensor
+    next_obs: Observation
+    terminated: torch.Tensor
+    truncated: torch.Tensor
