@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 import torch
 
-Observation = Union[torch.Tensor, dict[str, torch.Tensor]]
+Observation = torch.Tensor | dict[str, torch.Tensor]
 
 
 class Batch(NamedTuple):
     """A batch of ``B`` transitions ``(x_t, a_t, r_t, x_{t+1})``, tensors on the agent's device.
+
+    :meth:`rtrl.buffers.ReplayBuffer.sample` returns fresh tensors that alias neither the
+    buffer's storage nor earlier batches: a batch may be kept, or modified in place, safely.
 
     Attributes:
         obs: ``(B, *obs_shape)`` observations ``x_t`` (or a dict of such tensors).

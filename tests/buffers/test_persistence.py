@@ -1,0 +1,180 @@
+"""ReplayBuffer.save/load: exact resume, partial buffers, corrupt files and mismatches."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from rtrl.buffers import ReplayBuffer
+
+
+def same_batches(a: ReplayBuffer, b: ReplayBuffer, n: int = 3) -> bool:
+    return all(
+        all(torch.equal(x, y) for x, y in zip(a.sample(16), b.sample(16), strict=True))
+        for _ in range(n)
+    )
+
+
+def test_round_trip_continues_identically(obs_space, action_space, fill, tmp_path):
+    original = ReplayBuffer(obs_space, action_space, capacity=7, seed=5)
+    fill(original, range(10))  # wrapped, next slot 3
+    original.sample(4)  # advance the generator: its state, not the seed, must be restored
+    original.save(tmp_path / "buffer.npz")
+    resumed = ReplayBuffer(obs_space, action_space, capacity=7, seed=99)
+    resumed.load(tmp_path / "buffer.npz")
+    assert len(resumed) == 7
+    assert same_batches(original, resumed)
+    fill(original, range(10, 13))  # same slots overwritten in both
+    fill(resumed, range(10, 13))
+    assert same_batches(original, resumed)
+
+
+def test_partial_buffer_saves_only_its_transitions(obs_space, action_space, fill, ids_of, tmp_path):
+    buffer = ReplayBuffer(obs_space, action_space, capacity=100_000)
+    fill(buffer, range(3))
+    path = tmp_path / "partial.npz"
+    buffer.save(path)
+    assert path.stat().st_size < 10_000  # 100 000 slots would take 4.4 MB
+    resumed = ReplayBuffer(obs_space, action_space, capacity=100_000)
+    resumed.load(path)
+    assert len(resumed) == 3
+    assert set(ids_of(resumed.sample(100)).tolist()) == {0.0, 1.0, 2.0}
+    fill(resumed, range(3, 5))  # continues at slot 3
+    assert set(ids_of(resumed.sample(200)).tolist()) == {0.0, 1.0, 2.0, 3.0, 4.0}
+
+
+def test_empty_buffer_round_trip(obs_space, action_space, tmp_path):
+    ReplayBuffer(obs_space, action_space, capacity=4).save(tmp_path / "empty.npz")
+    buffer = ReplayBuffer(obs_space, action_space, capacity=4)
+    buffer.load(tmp_path / "empty.npz")
+    assert len(buffer) == 0
+
+
+def test_dict_uint8_round_trip_at_exact_path(action_space, tmp_path):
+    obs_space = spaces.Dict(
+        {"a/b": spaces.Box(0, 255, (2, 2), np.uint8), "n": spaces.Discrete(3)}
+    )  # a key that is no valid archive member name
+    buffer = ReplayBuffer(obs_space, action_space, capacity=2)
+    obs = {"a/b": np.full((2, 2), 200, np.uint8), "n": 2}
+    buffer.add(obs, np.zeros(2), 1.0, obs, False, False)
+    buffer.save(tmp_path / "ckpt.bin")
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.bin"]  # no ".npz" appended
+    resumed = ReplayBuffer(obs_space, action_space, capacity=2)
+    resumed.load(tmp_path / "ckpt.bin")
+    batch = resumed.sample(2)
+    assert batch.obs["a/b"].dtype == torch.uint8
+    assert int(batch.obs["a/b"].min()) == 200
+    assert batch.obs["n"].tolist() == [2, 2]
+
+
+@pytest.fixture
+def saved(obs_space, action_space, fill, tmp_path):
+    buffer = ReplayBuffer(obs_space, action_space, capacity=8)
+    fill(buffer, range(5))
+    path = tmp_path / "buffer.npz"
+    buffer.save(path)
+    return path
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda data: data[: len(data) // 2],  # truncated write
+        lambda data: b"",
+        lambda data: b"not a replay buffer at all",
+        lambda data: data[:100] + bytes(len(data) - 100),  # zeroed contents
+    ],
+)
+def test_corrupt_files_name_the_path(obs_space, action_space, fill, saved, damage):
+    saved.write_bytes(damage(saved.read_bytes()))
+    buffer = ReplayBuffer(obs_space, action_space, capacity=8)
+    fill(buffer, range(2))
+    with pytest.raises(ValueError, match="not a valid replay buffer file") as error:
+        buffer.load(saved)
+    assert str(saved) in str(error.value)
+
+
+def rewrite(path, edit) -> None:
+    """Rewrites the archive at ``path`` with ``edit(members)`` applied to its arrays."""
+    with np.load(path) as file:
+        members = {name: file[name] for name in file.files}
+    edit(members)
+    with open(path, "wb") as out:
+        np.savez(out, **members)
+
+
+def test_foreign_archives_and_bad_metadata_are_refused(obs_space, action_space, saved, tmp_path):
+    buffer = ReplayBuffer(obs_space, action_space, capacity=8)
+    np.save(tmp_path / "single.npy", np.zeros(3))
+    with pytest.raises(ValueError, match=r"single array, not an \.npz"):
+        buffer.load(tmp_path / "single.npy")
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match=r"other.npz: not a valid .* bad metadata"):
+        buffer.load(tmp_path / "other.npz")
+    rewrite(saved, lambda m: m.update(meta=np.array(json.dumps({"size": "5"}))))
+    with pytest.raises(ValueError, match="bad metadata"):
+        buffer.load(saved)
+
+
+def test_damaged_rows_leave_the_buffer_empty(obs_space, action_space, fill, saved):
+    rewrite(saved, lambda m: m.update({"1": m["1"][:2]}))  # next_obs rows cut short
+    buffer = ReplayBuffer(obs_space, action_space, capacity=8)
+    fill(buffer, range(2))
+    with pytest.raises(ValueError, match=r"field 'next_obs' holds \(2, 3\)"):
+        buffer.load(saved)
+    assert len(buffer) == 0
+
+
+@pytest.mark.parametrize(
+    ("obs", "action", "capacity", "match"),
+    [
+        (spaces.Box(-1.0, 1.0, (3,)), spaces.Box(-1.0, 1.0, (2,)), 9, "saved with capacity 8"),
+        (
+            spaces.Box(-1.0, 1.0, (4,)),
+            spaces.Box(-1.0, 1.0, (2,)),
+            8,
+            r"field 'obs' was saved with shape \(3,\).*stores shape \(4,\)",
+        ),
+        (
+            spaces.Box(0, 255, (3,), np.uint8),
+            spaces.Box(-1.0, 1.0, (2,)),
+            8,
+            r"dtype float32, this buffer stores shape \(3,\), dtype uint8",
+        ),
+        (
+            spaces.Box(-1.0, 1.0, (3,)),
+            spaces.Box(-1.0, 1.0, (5,)),
+            8,
+            r"field 'action' was saved with shape \(2,\)",
+        ),
+        (
+            spaces.Dict({"x": spaces.Box(-1.0, 1.0, (3,))}),
+            spaces.Box(-1.0, 1.0, (2,)),
+            8,
+            r"saved fields .* differ .*'obs.x'",
+        ),
+    ],
+)
+def test_mismatches_are_named_and_change_nothing(saved, obs, action, capacity, match):
+    buffer = ReplayBuffer(obs, action, capacity=capacity)
+    x = obs.sample()
+    buffer.add(x, action.sample(), 0.0, x, False, False)
+    with pytest.raises(ValueError, match=match) as error:
+        buffer.load(saved)
+    assert str(saved) in str(error.value)
+    assert len(buffer) == 1
+
+
+def test_missing_file(obs_space, action_space, tmp_path):
+    with pytest.raises(FileNotFoundError):
+        ReplayBuffer(obs_space, action_space, capacity=2).load(tmp_path / "missing.npz")
+
+
+def test_file_is_an_uncompressed_npz(saved):
+    with zipfile.ZipFile(saved) as archive:
+        assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_STORED}

@@ -1,0 +1,87 @@
+"""Stored layouts of spaces, the memory estimate and the up-front refusal of oversized buffers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from rtrl.buffers import InsufficientMemoryError, ReplayBuffer, specs
+from rtrl.buffers.specs import available_memory_bytes
+
+
+@pytest.mark.parametrize(
+    ("space", "value", "shape", "dtype"),
+    [
+        (spaces.Discrete(5, start=2), 4, (), torch.int64),
+        (spaces.MultiDiscrete([3, 4]), np.array([2, 3]), (2,), torch.int64),
+        (spaces.MultiBinary(3), np.array([1, 0, 1], np.int8), (3,), torch.int8),
+        (spaces.Box(-1.0, 1.0, (2,), np.float64), np.array([0.1, 0.2]), (2,), torch.float64),
+    ],
+)
+def test_non_float32_observations_keep_their_dtype(action_space, space, value, shape, dtype):
+    buffer = ReplayBuffer(space, action_space, capacity=2)
+    buffer.add(value, np.zeros(2), 0.0, value, False, False)
+    batch = buffer.sample(3)
+    assert batch.obs.dtype == dtype
+    assert tuple(batch.obs.shape) == (3, *shape)
+    assert torch.equal(batch.obs[0], torch.as_tensor(np.asarray(value)).to(dtype))
+
+
+@pytest.mark.parametrize(
+    ("space", "name"),
+    [
+        (spaces.Text(5), "Text"),
+        (spaces.Graph(spaces.Box(0.0, 1.0, (2,)), None), "Graph"),
+        (spaces.Sequence(spaces.Discrete(2)), "Sequence"),
+        (spaces.Tuple((spaces.Discrete(2),)), "Tuple"),
+        (spaces.Dict({"in": spaces.Dict({"x": spaces.Discrete(2)})}), "observation_space['in']"),
+        (spaces.Dict({"t": spaces.Text(3)}), "observation_space['t']=Text"),
+    ],
+)
+def test_unsupported_observation_spaces_are_named(action_space, space, name):
+    with pytest.raises(ValueError, match="cannot store observation space") as error:
+        ReplayBuffer(space, action_space, capacity=2)
+    assert name in str(error.value)
+
+
+def test_non_box_action_spaces_are_refused(obs_space):
+    with pytest.raises(ValueError, match=r"Box actions only.*Discrete\(3\)"):
+        ReplayBuffer(obs_space, spaces.Discrete(3), capacity=2)
+
+
+def test_estimate_is_exact():
+    obs = spaces.Box(-1.0, 1.0, (23,), np.float32)
+    action = spaces.Box(-1.0, 1.0, (6,), np.float32)
+    # obs + next_obs (2 × 23 × 4) + action (6 × 4) + reward, terminated, truncated (3 × 4).
+    assert ReplayBuffer.estimate_bytes(obs, action, 1_000_000) == 1_000_000 * 220
+    with pytest.raises(ValueError, match="capacity must be a positive int"):
+        ReplayBuffer.estimate_bytes(obs, action, 0)
+
+
+def test_huge_capacity_is_refused_up_front(obs_space, action_space):
+    with pytest.raises(InsufficientMemoryError, match="capacity 10,000,000,000,000 needs") as error:
+        ReplayBuffer(obs_space, action_space, capacity=10**13)
+    assert isinstance(error.value, ValueError)
+    assert isinstance(error.value, MemoryError)
+    assert "use capacity <=" in str(error.value)
+
+
+def test_refusal_suggests_a_capacity_that_fits(obs_space, action_space, monkeypatch):
+    monkeypatch.setattr(specs, "available_memory_bytes", lambda: 100_000)
+    per_transition = ReplayBuffer.estimate_bytes(obs_space, action_space, 1)  # 2·12 + 5·4 = 44
+    suggested = int(100_000 * specs.MEMORY_FRACTION) // per_transition
+    with pytest.raises(InsufficientMemoryError, match=f"use capacity <= {suggested:,}$"):
+        ReplayBuffer(obs_space, action_space, capacity=suggested + 1)
+    assert ReplayBuffer(obs_space, action_space, capacity=suggested).capacity == suggested
+
+
+def test_unknown_available_memory_skips_the_check(obs_space, action_space, monkeypatch):
+    monkeypatch.setattr(specs, "available_memory_bytes", lambda: None)
+    assert len(ReplayBuffer(obs_space, action_space, capacity=10)) == 0
+
+
+def test_available_memory_is_read_on_this_machine():
+    available = available_memory_bytes()
+    assert available is None or available > 2**20
