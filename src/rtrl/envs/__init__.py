@@ -1,0 +1,8 @@
+"""Environments: ``make_env(EnvConfig)`` and the run seed rule (``derive_seed``)."""
+
+from __future__ import annotations
+
+from rtrl.envs.make import EnvConfig, EnvError, check_env_id, make_env
+from rtrl.envs.seeding import derive_seed
+
+__all__ = ["EnvConfig", "EnvError", "check_env_id", "derive_seed", "make_env"]

@@ -1,0 +1,45 @@
+"""Evaluate the latest checkpoint of a run folder (``rtrl eval``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from rtrl.envs import EnvConfig, derive_seed, make_env
+from rtrl.training.checkpoint import CheckpointError, latest_checkpoint, load_state
+from rtrl.training.evaluation import evaluate
+from rtrl.training.run_dir import RunDir, RunDirError
+from rtrl.training.spec import AGENTS
+
+
+def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[str, Any]:
+    """Deterministic return of the run's latest checkpoint over ``episodes`` episodes."""
+    run_dir = RunDir(folder)
+    config = run_dir.read_config()
+    if config is None:
+        raise RunDirError(f"{str(folder)!r} is not an rtrl run folder (no config.json)")
+    checkpoint = latest_checkpoint(run_dir.checkpoint)
+    if checkpoint is None:
+        raise RunDirError(f"run folder {str(folder)!r} has no checkpoint yet")
+    agent_class, config_class = AGENTS[config["agent"]]
+    env_config = EnvConfig(**config["env"])
+    agent_fields = {
+        k: tuple(v) if isinstance(v, list) else v for k, v in config["agent_config"].items()
+    }
+    env = make_env(env_config)
+    agent = agent_class.from_env(config_class(**agent_fields), env, device="cpu", seed=0)
+    state = load_state(checkpoint)
+    try:
+        agent.load_state_dict(state["agent"])
+    except (ValueError, KeyError) as error:
+        raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
+    run_seed = config["train"]["seed"] if seed is None else seed
+    # A stream of its own, so these episodes differ from the ones logged during training.
+    stats = evaluate(agent, env, episodes, derive_seed(run_seed, "rtrl-eval"), 0)
+    env.close()
+    return {
+        "agent": config["agent"],
+        "env": env_config.id,
+        "step": int(state["loop"]["step"]),
+        **stats.summary(),
+    }

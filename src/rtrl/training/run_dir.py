@@ -1,0 +1,157 @@
+"""The run folder: its paths, the lock that keeps one process per folder, and config.json.
+
+Layout (DESIGN.md "Configuration, runs and files")::
+
+    runs/<agent>-<env>-s<seed>/
+        config.json        fully resolved configs (compared on resume)
+        versions.json      package versions and git commit (recorded, never compared)
+        metrics.csv        one row per logging event (schema: rtrl.training.metrics)
+        tensorboard/       TensorBoard event files
+        curve.png          learning curve, refreshed at each evaluation and at the end
+        checkpoint/        the latest episode-boundary checkpoint (rtrl.training.checkpoint)
+        finished.json      present once the run reached its step count
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import platform
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+CONFIG_FILE = "config.json"
+
+
+class RunDirError(RuntimeError):
+    """A user-facing problem with the run folder (one clear line)."""
+
+
+def default_run_dir(agent: str, env_id: str, seed: int) -> Path:
+    """``runs/<agent>-<env>-s<seed>``: deterministic, so the same command resumes."""
+    return Path("runs") / f"{agent}-{env_id.replace('/', '_')}-s{seed}"
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """Paths inside one run folder."""
+
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / CONFIG_FILE
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / "tensorboard"
+
+    @property
+    def curve(self) -> Path:
+        return self.root / "curve.png"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoint"
+
+    @property
+    def finished(self) -> Path:
+        return self.root / "finished.json"
+
+    def create(self) -> None:
+        """Create the folder, failing with one line if it cannot be written."""
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            probe = self.root / ".write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as error:
+            raise RunDirError(f"cannot write to run folder {str(self.root)!r}: {error}") from None
+
+    def lock(self) -> IO[str]:
+        """Take the folder's lock (released when the process ends, even by SIGKILL)."""
+        handle = open(self.root / ".lock", "a+")  # noqa: SIM115 - held for the whole run
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise RunDirError(
+                f"run folder {str(self.root)!r} is in use by another rtrl process"
+            ) from None
+        handle.truncate(0)
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        return handle
+
+    def read_config(self) -> dict[str, Any] | None:
+        """The stored config, or None for a new run folder."""
+        if not self.config.exists():
+            return None
+        try:
+            return dict(json.loads(self.config.read_text()))
+        except (OSError, json.JSONDecodeError) as error:
+            raise RunDirError(f"unreadable {str(self.config)!r}: {error}") from None
+
+    def write_config(self, config: dict[str, Any]) -> None:
+        """Write config.json (atomically) and versions.json beside it."""
+        write_json_atomic(self.config, config)
+        write_json_atomic(self.root / "versions.json", environment_versions())
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to ``path`` through a temporary file and one rename."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def config_differences(
+    old: dict[str, Any], new: dict[str, Any], ignore: frozenset[str]
+) -> list[str]:
+    """Dotted names of fields that differ between two nested config dicts."""
+    differences: list[str] = []
+    for key in sorted(set(old) | set(new)):
+        if key in ignore:
+            continue
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            differences += [f"{key}.{name}" for name in config_differences(a, b, ignore)]
+        elif a != b:
+            differences.append(f"{key} ({a!r} -> {b!r})")
+    return differences
+
+
+def environment_versions() -> dict[str, str]:
+    """Versions of Python and the key packages, and the git commit if there is one."""
+    import gymnasium
+    import numpy
+    import torch
+
+    import rtrl
+
+    versions = {
+        "python": platform.python_version(),
+        "rtrl": rtrl.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "numpy": numpy.__version__,
+    }
+    try:
+        versions["git_commit"] = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        versions["git_commit"] = "unknown"
+    return versions

@@ -1,0 +1,64 @@
+"""``RunSpec``: everything that defines a run, and the registry of trainable agents."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
+from rtrl.envs import EnvConfig
+from rtrl.training.config import TrainConfig
+from rtrl.training.run_dir import default_run_dir
+
+#: Agent name -> (agent class, config class).
+AGENTS: dict[str, tuple[type[Any], type[Any]]] = {
+    "sac": (SAC, SACConfig),
+    "rtac": (RTAC, RTACConfig),
+}
+
+
+class SpecError(ValueError):
+    """An invalid combination of configs (one clear line)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: agent name and the resolved env, agent and train configs."""
+
+    agent: str
+    env: EnvConfig
+    agent_config: Any
+    train: TrainConfig
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise SpecError(f"unknown agent {self.agent!r}; choose one of {sorted(AGENTS)}")
+        config_class = AGENTS[self.agent][1]
+        if not isinstance(self.agent_config, config_class):
+            raise SpecError(f"{self.agent} needs a {config_class.__name__}")
+        if self.agent == "rtac" and not self.env.real_time:
+            raise SpecError(
+                "rtac is built for the real-time setting and needs --real-time (its critic "
+                "reads the action part of the RTMDP observation); use sac for --no-real-time"
+            )
+
+    @property
+    def run_dir(self) -> Path:
+        if self.train.out is not None:
+            return Path(self.train.out)
+        return default_run_dir(self.agent, self.env.id, self.train.seed)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, as written to config.json."""
+        return {
+            "agent": self.agent,
+            "env": dataclasses.asdict(self.env),
+            "agent_config": _jsonable(dataclasses.asdict(self.agent_config)),
+            "train": dataclasses.asdict(self.train),
+        }
+
+
+def _jsonable(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in data.items()}
