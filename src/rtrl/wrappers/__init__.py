@@ -1,7 +1,18 @@
-"""Gymnasium wrappers for real-time (RTMDP), turn-based (TBMDP) and k-step delayed interaction."""
+"""Gymnasium wrappers for real-time (RTMDP), turn-based (TBMDP) and k-step delayed interaction.
+
+* :class:`RealTimeMDP`: ``RTMDP(E)`` (Ramstedt & Pal, 2019, Def. 4), observation ``(s, a)``.
+* :class:`TurnBasedMDP`: ``TBMDP(E)`` (appendix), observation ``(s, b)``.
+* :class:`ActionDelay`: actions applied ``k`` steps after they are chosen (``k = 1``: RTMDP).
+* :class:`ObservationLayout`: where ``s`` and the pending actions lie in the flat observation.
+
+Flattening and action helpers live in :mod:`rtrl.wrappers.spaces`. Nothing here imports torch.
+"""
 
 from __future__ import annotations
 
+from rtrl.wrappers.delay import ActionDelay
 from rtrl.wrappers.layout import ObservationLayout
+from rtrl.wrappers.rtmdp import RealTimeMDP
+from rtrl.wrappers.tbmdp import TurnBasedMDP
 
-__all__ = ["ObservationLayout"]
+__all__ = ["ActionDelay", "ObservationLayout", "RealTimeMDP", "TurnBasedMDP"]

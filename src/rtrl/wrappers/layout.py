@@ -39,6 +39,21 @@ class ObservationLayout:
     num_actions: int
     size: int
 
+    @classmethod
+    def from_dims(
+        cls, form: Literal["flat", "dict"], state_dim: int, action_dim: int, num_actions: int
+    ) -> ObservationLayout:
+        """The layout of ``s ⊕ a_1 ⊕ … ⊕ a_num_actions`` (state first, oldest action next)."""
+        size = state_dim + num_actions * action_dim
+        return cls(
+            form=form,
+            state=slice(0, state_dim),
+            action=slice(state_dim, size),
+            action_dim=action_dim,
+            num_actions=num_actions,
+            size=size,
+        )
+
     def next_action(self, index: int = 0) -> slice:
         """Slice of pending action ``index`` (0 = the oldest, applied at the next step)."""
         if not 0 <= index < self.num_actions:
