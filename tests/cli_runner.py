@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 #: A run that updates early and often with tiny networks (seconds, not minutes).
 TINY = [

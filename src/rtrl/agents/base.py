@@ -16,7 +16,8 @@ class Agent(Protocol):
 
     Concrete agents are constructed as
     ``Agent(config, observation_space, action_space, layout=None, *, device="cpu", seed=0)``
-    or, reading the layout from a wrapped env, ``Agent.from_env(config, env, device=..., seed=...)``.
+    or, reading the layout from a wrapped env,
+    ``Agent.from_env(config, env, device=..., seed=...)``.
     """
 
     config: Any

@@ -69,8 +69,15 @@ class TrainConfig:
     """Show a progress bar on a terminal (never when output is not a terminal)."""
 
     def __post_init__(self) -> None:
-        positive = ("steps", "updates_per_step", "buffer_capacity", "eval_every")
-        positive += ("eval_episodes", "log_every", "checkpoint_every")
+        positive = (
+            "steps",
+            "updates_per_step",
+            "buffer_capacity",
+            "eval_every",
+            "eval_episodes",
+            "log_every",
+            "checkpoint_every",
+        )
         for name in positive:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:

@@ -214,7 +214,7 @@ class Trainer:
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
             if not np.all(np.isfinite(next_obs)):
                 raise TrainingDiverged(f"non-finite observation at env step {state.step + 1}")
-            self.buffer.add(obs, action, reward, next_obs, terminated, truncated)
+            self.buffer.add(obs, action, float(reward), next_obs, terminated, truncated)
             state.step += 1
             ep_return, ep_length = ep_return + float(reward), ep_length + 1
             if state.step >= config.start_training:

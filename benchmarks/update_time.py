@@ -1,0 +1,135 @@
+"""Wall time of one ``update()`` and of one ``act()`` for SAC and RTAC at HalfCheetah sizes.
+
+HalfCheetah-v5 has a 17-dim state and a 6-dim action; its RTMDP observation is
+``s ⊕ a`` (23). Batches are synthetic (the cost of an update does not depend on the
+values). Prints medians (and the p99 of ``act``) over ``--updates`` updates and ``--acts``
+calls after a warm-up, measured in interleaved rounds so that slow phases of a shared
+machine hit every case alike.
+
+    python benchmarks/update_time.py [--threads 2] [--updates 200] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable, Mapping
+from functools import partial
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.spaces import Box
+
+from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
+from rtrl.buffers.batch import Batch
+from rtrl.wrappers.layout import ObservationLayout
+
+STATE_DIM, ACTION_DIM = 17, 6
+RT_DIM = STATE_DIM + ACTION_DIM
+
+
+def make_batch(obs_dim: int, batch_size: int, device: torch.device) -> Batch:
+    """Random transitions with about 5% terminals."""
+    g = torch.Generator().manual_seed(0)
+
+    def rand(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=g).to(device)
+
+    terminated = (torch.rand(batch_size, generator=g) < 0.05).float().to(device)
+    return Batch(
+        obs=rand(batch_size, obs_dim),
+        action=rand(batch_size, ACTION_DIM).clamp(-1, 1),
+        reward=rand(batch_size),
+        next_obs=rand(batch_size, obs_dim),
+        terminated=terminated,
+        truncated=torch.zeros(batch_size, device=device),
+    )
+
+
+def make_agents(device: torch.device) -> dict[str, Any]:
+    """The measured agents, paper defaults (2×256, batch 256)."""
+    layout = ObservationLayout(
+        "flat", slice(0, STATE_DIM), slice(STATE_DIM, RT_DIM), ACTION_DIM, 1, RT_DIM
+    )
+    act = Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+    def obs(dim: int) -> Box:
+        return Box(-np.inf, np.inf, (dim,), np.float32)
+
+    return {
+        "SAC (obs 17)": SAC(SACConfig(), obs(STATE_DIM), act, device=device),
+        "SAC (obs 23, RTMDP)": SAC(SACConfig(), obs(RT_DIM), act, layout, device=device),
+        "SAC no Pop-Art (obs 17)": SAC(
+            SACConfig(pop_art=False), obs(STATE_DIM), act, device=device
+        ),
+        "RTAC merged (obs 23)": RTAC(RTACConfig(), obs(RT_DIM), act, layout, device=device),
+        "RTAC separate (obs 23)": RTAC(
+            RTACConfig(separate=True), obs(RT_DIM), act, layout, device=device
+        ),
+    }
+
+
+def interleaved(
+    calls: Mapping[str, Callable[[], Any]], n: int, rounds: int, sync: Callable[[], None]
+) -> dict[str, list[float]]:
+    """Seconds per call of each function: ``rounds`` rounds of ``n // rounds`` calls each."""
+    out: dict[str, list[float]] = {name: [] for name in calls}
+    for _ in range(rounds):
+        for name, fn in calls.items():
+            for _ in range(max(1, n // rounds)):
+                t0 = time.perf_counter()
+                fn()
+                sync()
+                out[name].append(time.perf_counter() - t0)
+    return out
+
+
+def main() -> None:
+    """Measure and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--updates", type=int, default=200)
+    parser.add_argument("--acts", type=int, default=2000)
+    parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--rounds", type=int, default=10)
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+
+    agents = make_agents(device)
+    updates = {
+        name: partial(a.update, make_batch(a.obs_dim, args.batch_size, device))
+        for name, a in agents.items()
+    }
+    rng = np.random.default_rng(0)
+    acts = {
+        name: partial(a.act, rng.standard_normal(a.obs_dim).astype(np.float32))
+        for name, a in agents.items()
+    }
+    for fn in [*updates.values(), *acts.values()] * args.warmup:
+        fn()
+    sync()
+    update_s = interleaved(updates, args.updates, args.rounds, sync)
+    act_s = interleaved(acts, args.acts, args.rounds, lambda: None)
+
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {device}, "
+        f"batch {args.batch_size}; medians of {args.updates} updates / {args.acts} acts"
+    )
+    print(f"{'agent':26s} {'update ms':>10s} {'act µs':>9s} {'act p99 µs':>11s}")
+    for name in agents:
+        acs = sorted(act_s[name])
+        p99 = acs[min(len(acs) - 1, int(0.99 * len(acs)))]
+        print(
+            f"{name:26s} {1e3 * statistics.median(update_s[name]):10.2f} "
+            f"{1e6 * statistics.median(acs):9.1f} {1e6 * p99:11.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,258 @@
+"""What SAC and RTAC share: config checks, space checks, seeding, acting and checkpoints.
+
+Seeding rule (the project's :func:`~rtrl.envs.seeding.derive_seed`): an agent built with
+``seed`` initialises its networks from ``derive_seed(seed, "init")`` (inside a forked CPU
+RNG, so the global torch RNG is untouched and the weights do not depend on the device) and
+draws all of its sampling noise (acting and updates) from its own ``torch.Generator``
+seeded with ``derive_seed(seed, "sampling")``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import warnings
+from collections.abc import Iterator
+from typing import Any, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from rtrl.buffers.batch import Batch, Observation
+from rtrl.envs.seeding import derive_seed
+from rtrl.nn import TanhGaussian
+from rtrl.wrappers.layout import ObservationLayout
+
+AgentT = TypeVar("AgentT", bound="OffPolicyAgent")
+FORMAT_VERSION = 1
+
+
+def check_config(config: Any) -> None:
+    """Validate the fields SAC and RTAC configs share; ``ValueError`` naming the bad ones.
+
+    Also turns ``hidden_sizes`` into a tuple (configs rebuilt from JSON hold lists).
+    """
+    object.__setattr__(config, "hidden_sizes", tuple(config.hidden_sizes))
+    checks = {
+        "batch_size": config.batch_size >= 1,
+        "hidden_sizes": len(config.hidden_sizes) > 0 and min(config.hidden_sizes) >= 1,
+        "lr": config.lr > 0,
+        "gamma": 0.0 <= config.gamma <= 1.0,
+        "tau": 0.0 < config.tau <= 1.0,
+        "reward_scale": config.reward_scale > 0,
+        "entropy_scale": config.entropy_scale >= 0,
+        "pop_art_beta": 0.0 < config.pop_art_beta <= 1.0,
+    }
+    bad = [name for name, ok in checks.items() if not ok]
+    if bad:
+        shown = ", ".join(f"{name}={getattr(config, name)!r}" for name in bad)
+        raise ValueError(f"invalid {type(config).__name__}: {shown}")
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A dataclass config as plain JSON/``weights_only``-safe values (tuples → lists)."""
+    return {
+        k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
+    }
+
+
+def box_action_dim(space: gym.Space[Any], agent: str) -> int:
+    """Width of a 1-D ``Box`` action space bounded by ``[-1, 1]``; ``ValueError`` otherwise."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"{agent} needs a 1-D Box action space, got {space}")
+    if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
+        raise ValueError(
+            f"{agent} outputs actions in [-1, 1] but the action space is {space}; rescale it "
+            "with gymnasium.wrappers.RescaleAction(env, -1.0, 1.0) (rtrl.envs.make_env does)"
+        )
+    return int(space.shape[0])
+
+
+def flat_obs_dim(space: gym.Space[Any], agent: str) -> int:
+    """Width of a 1-D ``Box`` observation space; ``ValueError`` otherwise."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise ValueError(
+            f"{agent} needs a flat 1-D Box observation space (e.g. RealTimeMDP's default "
+            f"flat form), got {space}"
+        )
+    return int(space.shape[0])
+
+
+def flat(obs: Observation) -> torch.Tensor:
+    """A batch of flat observations ``(B, obs_dim)``; ``TypeError`` for dict observations."""
+    if not isinstance(obs, torch.Tensor):
+        raise TypeError("SAC/RTAC take flat observations, got a dict of tensors")
+    return obs
+
+
+@contextlib.contextmanager
+def seeded_init(seed: int) -> Iterator[None]:
+    """Run network construction under a CPU RNG seeded for ``seed``, then restore it."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(derive_seed(seed, "init"))
+        yield
+
+
+def make_adam(params: list[nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam with the fused kernel on CPU/CUDA (one kernel for all parameters), else foreach."""
+    if device.type in ("cpu", "cuda"):
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+def mse_sum(predictions: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Sum over ensemble members of the MSE: ``(E, B)`` vs ``(B,)`` → 0-d."""
+    return (predictions - target).square().mean(-1).sum()
+
+
+class OffPolicyAgent:
+    """Base of SAC and RTAC: spaces, device, generator, acting and ``state_dict`` plumbing.
+
+    Subclasses build their networks (inside :func:`seeded_init`), set ``optimizer``, and
+    implement :meth:`update`, :meth:`_policy` (observations → action distribution) and
+    :meth:`_state_modules` (everything with tensors that a checkpoint must hold).
+    """
+
+    name = "agent"
+    metric_keys: tuple[str, ...] = ()
+    """Every key :meth:`update` may return (the training logger's columns)."""
+    optimizer: torch.optim.Optimizer
+
+    def __init__(
+        self,
+        config: Any,
+        observation_space: gym.Space[Any],
+        action_space: gym.Space[Any],
+        layout: ObservationLayout | None,
+        *,
+        device: str | torch.device,
+        seed: int,
+    ) -> None:
+        self.config = config
+        self.device = torch.device(device)
+        self.layout = layout
+        self.obs_dim = flat_obs_dim(observation_space, self.name)
+        self.action_dim = box_action_dim(action_space, self.name)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(derive_seed(seed, "sampling"))
+
+    @classmethod
+    def from_env(
+        cls: type[AgentT],
+        config: Any,
+        env: gym.Env[Any, Any],
+        *,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> AgentT:
+        """Build from ``env``'s spaces and its ``observation_layout`` (``None`` if absent)."""
+        try:
+            layout = env.get_wrapper_attr("observation_layout")
+        except AttributeError:
+            layout = None
+        return cls(
+            config, env.observation_space, env.action_space, layout, device=device, seed=seed
+        )
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient step on ``batch``; returns detached 0-d ``train/...`` metrics."""
+        raise NotImplementedError
+
+    def _policy(self, obs: torch.Tensor) -> TanhGaussian:
+        """The acting distribution for observations ``(B, obs_dim)``."""
+        raise NotImplementedError
+
+    def _state_modules(self) -> dict[str, nn.Module]:
+        """Named modules whose ``state_dict`` a checkpoint holds."""
+        raise NotImplementedError
+
+    @torch.inference_mode()
+    def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
+        """One observation ``(obs_dim,)`` → one action ``(action_dim,)`` float32 in [-1, 1].
+
+        Args:
+            obs: a numpy array (or anything ``torch.as_tensor`` takes) of shape ``(obs_dim,)``.
+            deterministic: return ``tanh(mean)`` instead of sampling with the agent's generator.
+        """
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        if x.shape != (self.obs_dim,):
+            raise ValueError(
+                f"{self.name}.act expects one observation of shape ({self.obs_dim},), "
+                f"got {tuple(x.shape)}"
+            )
+        pi = self._policy(x.unsqueeze(0))
+        action = pi.mode() if deterministic else pi.sample(self.generator)
+        return action[0].cpu().numpy()
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, targets, optimiser, Pop-Art, generator, layout and config (plain types)."""
+        return {
+            "format_version": FORMAT_VERSION,
+            "agent": self.name,
+            "config": config_to_dict(self.config),
+            "layout": None if self.layout is None else self.layout.to_dict(),
+            "modules": {k: m.state_dict() for k, m in self._state_modules().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "generator": {"device": self.device.type, "state": self.generator.get_state()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`state_dict`; ``ValueError`` naming any structural mismatch.
+
+        Everything is checked before anything is loaded. Scalar hyperparameters (``lr``,
+        ...) may differ: the agent keeps its own config. A checkpoint from another device
+        type (CPU ↔ CUDA) loads with a warning: the generator state cannot carry over.
+        """
+        missing = {"format_version", "agent", "layout", "modules", "optimizer", "generator"}
+        missing -= set(state)
+        if missing:
+            raise ValueError(f"not an rtrl agent checkpoint: it lacks {sorted(missing)}")
+        if state["format_version"] != FORMAT_VERSION:
+            raise ValueError(
+                f"checkpoint format {state['format_version']!r}, this rtrl reads {FORMAT_VERSION}"
+            )
+        if state["agent"] != self.name:
+            raise ValueError(f"checkpoint is for agent {state['agent']!r}, not {self.name!r}")
+        mine = None if self.layout is None else self.layout.to_dict()
+        if state["layout"] != mine:
+            raise ValueError(
+                f"observation layout mismatch: checkpoint {state['layout']}, agent {mine}"
+            )
+        modules = self._state_modules()
+        saved = state["modules"]
+        if set(saved) != set(modules):
+            raise ValueError(
+                f"checkpoint holds modules {sorted(saved)}, this agent {sorted(modules)} "
+                "(was it saved with another pop_art/auto_entropy/separate setting?)"
+            )
+        for name, module in modules.items():
+            check_same_shapes(name, module.state_dict(), saved[name])
+        for name, module in modules.items():
+            module.load_state_dict(saved[name])
+        self.optimizer.load_state_dict(state["optimizer"])
+        generator = state["generator"]
+        if generator["device"] == self.device.type:
+            self.generator.set_state(generator["state"].cpu())
+        else:  # CPU and CUDA generators are different algorithms: no state carries over
+            warnings.warn(
+                f"checkpoint sampled on {generator['device']}, this agent on {self.device.type}: "
+                "its random stream continues from this agent's seed, not the checkpoint's",
+                stacklevel=2,
+            )
+
+
+def check_same_shapes(name: str, expected: dict[str, Any], got: dict[str, Any]) -> None:
+    """``ValueError`` naming the first key or tensor shape in which ``got`` differs."""
+    if set(expected) != set(got):
+        raise ValueError(
+            f"{name}: checkpoint keys differ: missing {sorted(set(expected) - set(got))}, "
+            f"unexpected {sorted(set(got) - set(expected))}"
+        )
+    for key, value in expected.items():
+        if isinstance(value, torch.Tensor) and tuple(got[key].shape) != tuple(value.shape):
+            raise ValueError(
+                f"{name}.{key}: checkpoint shape {tuple(got[key].shape)}, "
+                f"agent shape {tuple(value.shape)}"
+            )

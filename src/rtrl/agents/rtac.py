@@ -1,0 +1,230 @@
+"""Real-Time Actor-Critic (paper §4; DESIGN.md "RTAC").
+
+The critic is a state-value function of the augmented state ``x_t = (s_t, a_t)``, so it
+can share one network with the actor. For a batch ``(x_t, r_t, s_{t+1}, terminated)``
+draw ``ã ~ π(·|x_t)`` by reparameterisation; ``(s_{t+1}, ã)`` is the next augmented state
+(the stored next action is not used: RTMDP's action part is known dynamics, §3.2). One
+update, with DESIGN.md's Pop-Art order of operations:
+
+1. ``y = reward_scale·r + γ(1 − terminated)·min_i v̄_i(s_{t+1}, ã) − entropy_scale·log π(ã|x_t)``
+   with the *target* networks ``v̄`` un-normalised by the *target* statistics (no gradient);
+2. Pop-Art statistics update with ``y`` and output-preserving rescale of both value heads;
+3. ``y`` normalised with the new statistics;
+4. value loss ``Σ_i MSE(v_i(x_t), y_norm)``;
+5. policy loss ``E[entropy_scale·log π(ã|x_t) − γ(1 − terminated)·min_i v_i(s_{t+1}, ã)]``
+   through the *online* networks with their parameters frozen (gradient through ``ã``
+   only), ``v`` un-normalised, then ``(L − μ)/σ`` as the reference code;
+
+and the total ``β·policy + (1 − β)·value`` is minimised by one Adam over all parameters;
+the whole target model is Polyak-averaged. As DESIGN.md (and the reference code) and
+unlike the printed Eq. (EqVtarget), the target has the factor γ and its entropy term is
+neither discounted nor masked; the policy loss masks the bootstrap by ``1 − terminated``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import torch
+from torch import nn
+
+from rtrl.agents.common import (
+    OffPolicyAgent,
+    check_config,
+    flat,
+    make_adam,
+    mse_sum,
+    seeded_init,
+)
+from rtrl.agents.rtac_networks import MergedActorCritic, RTACNetworks, SeparateActorCritic
+from rtrl.buffers.batch import Batch
+from rtrl.nn import IdentityNormalizer, PopArt, TanhGaussian, polyak_, target_copy
+from rtrl.wrappers.layout import ObservationLayout
+
+_WRAP_HINT = "wrap the env as rtrl.wrappers.RealTimeMDP(env) (flat form, the default)"
+
+
+@dataclasses.dataclass(frozen=True)
+class RTACConfig:
+    """RTAC hyperparameters (paper Table 2 defaults)."""
+
+    batch_size: int = 256
+    """Transitions per gradient step."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of every MLP (ReLU)."""
+    lr: float = 3e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    tau: float = 0.005
+    """Polyak coefficient τ of the target networks and target Pop-Art statistics."""
+    reward_scale: float = 5.0
+    """Rewards are multiplied by this inside the losses."""
+    entropy_scale: float = 1.0
+    """Entropy coefficient on the scaled rewards (α = entropy_scale / reward_scale = 0.2)."""
+    pop_art: bool = True
+    """Normalise value targets with Pop-Art (as the paper's runs; needed with merged nets)."""
+    pop_art_beta: float = 3e-4
+    """Floor of the Pop-Art statistics step size (the paper's "Pop-Art alpha")."""
+    beta: float = 0.2
+    """Policy-loss weight β in β·policy + (1 − β)·value (paper Eq. loss)."""
+    separate: bool = False
+    """Separate actor and value networks instead of merged ones."""
+
+    def __post_init__(self) -> None:
+        check_config(self)
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"invalid RTACConfig: beta={self.beta!r} (must be in [0, 1])")
+
+
+class RTACLoss(NamedTuple):
+    """Named loss terms of one RTAC update (0-d, with graph)."""
+
+    value: torch.Tensor
+    policy: torch.Tensor
+    total: torch.Tensor
+    """``β·policy + (1 − β)·value``."""
+    log_prob: torch.Tensor
+    """``(B,)`` detached ``log π(ã|x_t)``."""
+
+
+def check_real_time_layout(
+    layout: ObservationLayout | None, obs_dim: int, action_dim: int
+) -> ObservationLayout:
+    """The layout if it is RTMDP's flat ``s ⊕ a`` for these sizes; ``ValueError`` otherwise."""
+    if layout is None:
+        raise ValueError(f"RTAC needs the real-time observation (s, a): {_WRAP_HINT}")
+    if layout.form != "flat":
+        raise ValueError(f"RTAC needs the flat observation form, got {layout.form!r}: {_WRAP_HINT}")
+    if layout.num_actions != 1:
+        raise ValueError(
+            f"RTAC needs exactly one pending action, got {layout.num_actions} "
+            f"(ActionDelay({layout.num_actions})): {_WRAP_HINT}"
+        )
+    start, stop, _ = layout.action.indices(layout.size)
+    if layout.size != obs_dim or layout.action_dim != action_dim or stop - start != action_dim:
+        raise ValueError(
+            f"observation layout {layout} does not match observation width {obs_dim} "
+            f"and action width {action_dim}"
+        )
+    return layout
+
+
+class RTAC(OffPolicyAgent):
+    """Real-Time Actor-Critic on the RTMDP observation ``s ⊕ a``.
+
+    Args:
+        config: hyperparameters.
+        observation_space: the RTMDP's flat ``Box`` ``(obs_dim,)`` (23 for HalfCheetah).
+        action_space: a 1-D ``Box`` in ``[-1, 1]``.
+        layout: ``RealTimeMDP``'s ``observation_layout`` (required).
+        device: torch device of all networks and of the batches passed to :meth:`update`.
+        seed: seeds network initialisation and the agent's generator (see ``common``).
+    """
+
+    name = "RTAC"
+    config: RTACConfig
+    metric_keys = (
+        "train/loss_critic",
+        "train/loss_actor",
+        "train/loss_total",
+        "train/entropy",
+        "train/popart_mu",
+        "train/popart_sigma",
+    )
+
+    def __init__(
+        self,
+        config: RTACConfig,
+        observation_space: gym.Space[Any],
+        action_space: gym.Space[Any],
+        layout: ObservationLayout | None = None,
+        *,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> None:
+        super().__init__(config, observation_space, action_space, layout, device=device, seed=seed)
+        layout = check_real_time_layout(layout, self.obs_dim, self.action_dim)
+        self._action_start, self._action_stop, _ = layout.action.indices(layout.size)
+        networks = SeparateActorCritic if config.separate else MergedActorCritic
+        with seeded_init(seed):
+            model = networks(self.obs_dim, self.action_dim, config.hidden_sizes)
+        self.model: RTACNetworks = model.to(self.device)
+        self.model_target = target_copy(self.model)
+        normalizer = PopArt(config.pop_art_beta) if config.pop_art else IdentityNormalizer()
+        self.popart = normalizer.to(self.device)
+        self.popart_target = target_copy(self.popart)
+        self.optimizer = make_adam(list(self.model.parameters()), config.lr, self.device)
+        self._params = list(self.model.parameters())
+        self._target_params = list(self.model_target.parameters())
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient step on ``batch``; returns detached 0-d metrics."""
+        loss = self.losses(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.total.backward()
+        self.optimizer.step()
+        polyak_(self._target_params, self._params, self.config.tau)
+        self.popart_target.follow_(self.popart, self.config.tau)
+        return {
+            "train/loss_critic": loss.value.detach(),
+            "train/loss_actor": loss.policy.detach(),
+            "train/loss_total": loss.total.detach(),
+            "train/entropy": -loss.log_prob.mean(),
+            **self.popart.metrics(),
+        }
+
+    def losses(self, batch: Batch) -> RTACLoss:
+        """Steps (1)–(5) of the module docstring: the named loss terms for ``batch``.
+
+        Step (2) updates the Pop-Art statistics and rescales the value heads in place; it
+        has to sit between the target and the losses (DESIGN.md's order). Noise for ``ã``
+        comes from the agent's generator.
+        """
+        cfg = self.config
+        bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
+        features = self.model.features(flat(batch.obs))
+        action, log_prob = self.model.policy(features).rsample(self.generator)  # ã ~ π(·|x_t)
+        next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã), graph to ã
+
+        y = self.value_target(batch, next_x, log_prob)  # (1), under no_grad
+        self.popart.update_(y, self.model.value_layers())  # (2)
+        value = mse_sum(self.model.values(features), self.popart.normalize(y))  # (3), (4)
+
+        v_next = self.model.value_at(next_x, frozen=True).amin(0)  # (5), gradient to ã only
+        policy = (cfg.entropy_scale * log_prob - bootstrap * self.popart.unnormalize(v_next)).mean()
+        policy = self.popart.normalize(policy)
+        total = cfg.beta * policy + (1.0 - cfg.beta) * value
+        return RTACLoss(value, policy, total, log_prob.detach())
+
+    def next_state(self, next_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``next_obs`` ``(B, obs_dim)`` with its action part replaced by ``action`` ``(B, A)``."""
+        head, tail = next_obs[:, : self._action_start], next_obs[:, self._action_stop :]
+        return torch.cat([head, action, tail], -1)
+
+    @torch.no_grad()
+    def value_target(
+        self, batch: Batch, next_x: torch.Tensor, log_prob: torch.Tensor
+    ) -> torch.Tensor:
+        """Step (1): the un-normalised value target ``y`` ``(B,)`` (no gradient).
+
+        Args:
+            batch: the transitions (``reward``, ``terminated``).
+            next_x: ``(B, obs_dim)`` next augmented states ``(s_{t+1}, ã)``.
+            log_prob: ``(B,)`` ``log π(ã|x_t)``.
+        """
+        cfg = self.config
+        v_next = self.popart_target.unnormalize(self.model_target.value_at(next_x).amin(0))
+        bootstrap = cfg.gamma * (1.0 - batch.terminated)
+        return cfg.reward_scale * batch.reward + bootstrap * v_next - cfg.entropy_scale * log_prob
+
+    def _policy(self, obs: torch.Tensor) -> TanhGaussian:
+        return self.model.act_policy(obs)
+
+    def _state_modules(self) -> dict[str, nn.Module]:
+        modules: dict[str, nn.Module] = {"model": self.model, "model_target": self.model_target}
+        if self.config.pop_art:
+            modules.update(popart=self.popart, popart_target=self.popart_target)
+        return modules

@@ -1,0 +1,249 @@
+"""Soft Actor-Critic, the paper's baseline (Haarnoja et al. 2018; DESIGN.md "SAC").
+
+Twin Q networks (one batched :class:`~rtrl.nn.EnsembleMLP`), Polyak target critics (only
+the critics have targets), a tanh-Gaussian actor, rewards scaled by ``reward_scale`` and
+the entropy term weighted by ``entropy_scale`` on those scaled rewards. With Pop-Art (the
+default, as the paper's SAC runs) the Q heads predict normalised values; one update is:
+
+1. ``y = reward_scale·r + γ(1 − terminated)(min_i Q̄_i(s', a') − entropy_scale·log π(a'|s'))``
+   with ``a' ~ π(·|s')`` from the current policy and ``Q̄`` un-normalised by the *target*
+   statistics;
+2. Pop-Art statistics update with ``y`` and output-preserving rescale of the Q output layer;
+3. ``y`` normalised with the new statistics;
+4. critic loss ``Σ_i MSE(Q_i(s, a), y_norm)`` in normalised units;
+5. actor loss ``E[entropy_scale·log π(ã|s) − min_i Q_i(s, ã)]`` with the online Q
+   un-normalised (parameters frozen: the gradient reaches only the actor through ``ã``),
+   then, by analogy with DESIGN.md's RTAC rule and as the reference code does, the
+   subtraction of ``μ`` and division by ``σ``: ``(L − μ)/σ``. Dividing by ``σ`` keeps the
+   actor's gradient scale independent of the return scale; ``μ`` changes no gradient.
+
+Noise is drawn from the agent's generator in this order: ``a'`` (step 1), then ``ã``.
+One fused Adam steps actor, critics (and the entropy coefficient): Adam is per-parameter,
+so this equals the reference code's separate optimisers with the same learning rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import torch
+from torch import nn
+
+from rtrl.agents.common import (
+    OffPolicyAgent,
+    check_config,
+    flat,
+    make_adam,
+    mse_sum,
+    seeded_init,
+)
+from rtrl.buffers.batch import Batch
+from rtrl.nn import (
+    EnsembleMLP,
+    IdentityNormalizer,
+    PopArt,
+    TanhGaussian,
+    TanhGaussianPolicy,
+    polyak_,
+    target_copy,
+)
+from rtrl.wrappers.layout import ObservationLayout
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """SAC hyperparameters (paper Table 2 defaults)."""
+
+    batch_size: int = 256
+    """Transitions per gradient step."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of every MLP (ReLU)."""
+    lr: float = 3e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount factor γ."""
+    tau: float = 0.005
+    """Polyak coefficient τ of the target networks and target Pop-Art statistics."""
+    reward_scale: float = 5.0
+    """Rewards are multiplied by this inside the losses."""
+    entropy_scale: float = 1.0
+    """Entropy coefficient on the scaled rewards (α = entropy_scale / reward_scale = 0.2)."""
+    pop_art: bool = True
+    """Normalise value targets with Pop-Art (as the paper's runs); off gives canonical SAC."""
+    pop_art_beta: float = 3e-4
+    """Floor of the Pop-Art statistics step size (the paper's "Pop-Art alpha")."""
+    auto_entropy: bool = False
+    """Learn the entropy coefficient (starting at entropy_scale) instead of fixing it."""
+    target_entropy: float | None = None
+    """Entropy target of auto_entropy; None means −action_dim."""
+
+    def __post_init__(self) -> None:
+        check_config(self)
+        if self.auto_entropy and self.entropy_scale <= 0:
+            raise ValueError(
+                f"auto_entropy needs entropy_scale > 0 (its initial value), "
+                f"got {self.entropy_scale!r}"
+            )
+
+
+class SACLoss(NamedTuple):
+    """Named loss terms of one SAC update (0-d, with graph) and the actor's log-probs."""
+
+    critic: torch.Tensor
+    actor: torch.Tensor
+    alpha: torch.Tensor | None
+    """Entropy-coefficient loss (``auto_entropy`` only)."""
+    log_prob: torch.Tensor
+    """``(B,)`` detached ``log π(ã|s)``."""
+
+    def total(self) -> torch.Tensor:
+        """Sum of the terms; each reaches only its own parameters."""
+        total = self.critic + self.actor
+        return total if self.alpha is None else total + self.alpha
+
+
+class EntropyCoefficient(nn.Module):
+    """Learned entropy coefficient ``exp(log_alpha)`` (Haarnoja et al. 2018b, Eq. 18)."""
+
+    def __init__(self, initial: float, target_entropy: float) -> None:
+        super().__init__()
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(initial)))
+        self.target_entropy = target_entropy
+
+    def forward(self) -> torch.Tensor:
+        """The current coefficient, detached (0-d)."""
+        return self.log_alpha.detach().exp()
+
+    def loss(self, log_prob: torch.Tensor) -> torch.Tensor:
+        """``−E[log α·(log π + target_entropy)]``, gradient to ``log α`` only."""
+        return -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+
+
+class SAC(OffPolicyAgent):
+    """Soft Actor-Critic with twin Q, target critics and optional Pop-Art.
+
+    Args:
+        config: hyperparameters.
+        observation_space: a 1-D ``Box`` (``(obs_dim,)``, e.g. 17 for HalfCheetah, 23 for
+            its RTMDP).
+        action_space: a 1-D ``Box`` in ``[-1, 1]``.
+        layout: the observation layout, if the env has one (stored in checkpoints only).
+        device: torch device of all networks and of the batches passed to :meth:`update`.
+        seed: seeds network initialisation and the agent's generator (see ``common``).
+    """
+
+    name = "SAC"
+    config: SACConfig
+    metric_keys = (
+        "train/loss_critic",
+        "train/loss_actor",
+        "train/entropy",
+        "train/popart_mu",
+        "train/popart_sigma",
+        "train/loss_alpha",
+        "train/entropy_scale",
+    )
+
+    def __init__(
+        self,
+        config: SACConfig,
+        observation_space: gym.Space[Any],
+        action_space: gym.Space[Any],
+        layout: ObservationLayout | None = None,
+        *,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> None:
+        super().__init__(config, observation_space, action_space, layout, device=device, seed=seed)
+        obs_dim, action_dim, hidden = self.obs_dim, self.action_dim, config.hidden_sizes
+        with seeded_init(seed):
+            self.actor = TanhGaussianPolicy(obs_dim, action_dim, hidden).to(self.device)
+            self.critic = EnsembleMLP(2, obs_dim + action_dim, hidden, 1).to(self.device)
+        self.critic_target = target_copy(self.critic)
+        normalizer = PopArt(config.pop_art_beta) if config.pop_art else IdentityNormalizer()
+        self.popart = normalizer.to(self.device)
+        self.popart_target = target_copy(self.popart)
+        params = [*self.actor.parameters(), *self.critic.parameters()]
+        self.temperature: EntropyCoefficient | None = None
+        if config.auto_entropy:
+            target = config.target_entropy
+            target = -float(action_dim) if target is None else target
+            self.temperature = EntropyCoefficient(config.entropy_scale, target).to(self.device)
+            params.append(self.temperature.log_alpha)
+        self.optimizer = make_adam(params, config.lr, self.device)
+        self._critic_params = list(self.critic.parameters())
+        self._critic_target_params = list(self.critic_target.parameters())
+
+    def entropy_coefficient(self) -> float | torch.Tensor:
+        """``entropy_scale``, or the learned coefficient with ``auto_entropy``."""
+        return self.config.entropy_scale if self.temperature is None else self.temperature()
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient step on ``batch``; returns detached 0-d metrics."""
+        loss = self.losses(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.total().backward()
+        self.optimizer.step()
+        polyak_(self._critic_target_params, self._critic_params, self.config.tau)
+        self.popart_target.follow_(self.popart, self.config.tau)
+
+        metrics = {
+            "train/loss_critic": loss.critic.detach(),
+            "train/loss_actor": loss.actor.detach(),
+            "train/entropy": -loss.log_prob.mean(),
+            **self.popart.metrics(),
+        }
+        if self.temperature is not None and loss.alpha is not None:
+            metrics["train/loss_alpha"] = loss.alpha.detach()
+            metrics["train/entropy_scale"] = self.temperature()  # after this step
+        return metrics
+
+    def losses(self, batch: Batch) -> SACLoss:
+        """Steps (1)–(5) of the module docstring: the named loss terms for ``batch``.
+
+        Step (2) updates the Pop-Art statistics and rescales the Q output layer in place;
+        it has to sit between the target and the losses (DESIGN.md's order).
+        """
+        alpha = self.entropy_coefficient()
+        obs = flat(batch.obs)
+        y = self.q_target(batch, alpha)  # (1)
+        self.popart.update_(y, [self.critic.output_layer])  # (2)
+        q = self.critic(torch.cat([obs, batch.action], -1)).squeeze(-1)  # (2, B)
+        critic = mse_sum(q, self.popart.normalize(y))  # (3), (4)
+
+        action, log_prob = self.actor(obs).rsample(self.generator)  # (5): ã ~ π(·|s)
+        q_pi = self.critic(torch.cat([obs, action], -1), frozen=True).squeeze(-1).amin(0)
+        actor = (alpha * log_prob - self.popart.unnormalize(q_pi)).mean()
+        actor = self.popart.normalize(actor)
+
+        alpha_loss = None if self.temperature is None else self.temperature.loss(log_prob)
+        return SACLoss(critic, actor, alpha_loss, log_prob.detach())
+
+    @torch.no_grad()
+    def q_target(self, batch: Batch, alpha: float | torch.Tensor) -> torch.Tensor:
+        """Step (1): the un-normalised critic target ``y`` ``(B,)`` (no gradient)."""
+        cfg = self.config
+        next_obs = flat(batch.next_obs)
+        next_action, next_log_prob = self.actor(next_obs).rsample(self.generator)
+        q_next = self.critic_target(torch.cat([next_obs, next_action], -1))
+        q_next = self.popart_target.unnormalize(q_next.squeeze(-1).amin(0))
+        bootstrap = cfg.gamma * (1.0 - batch.terminated)
+        return cfg.reward_scale * batch.reward + bootstrap * (q_next - alpha * next_log_prob)
+
+    def _policy(self, obs: torch.Tensor) -> TanhGaussian:
+        return self.actor(obs)
+
+    def _state_modules(self) -> dict[str, nn.Module]:
+        modules: dict[str, nn.Module] = {
+            "actor": self.actor,
+            "critic": self.critic,
+            "critic_target": self.critic_target,
+        }
+        if self.config.pop_art:
+            modules.update(popart=self.popart, popart_target=self.popart_target)
+        if self.temperature is not None:
+            modules["temperature"] = self.temperature
+        return modules
