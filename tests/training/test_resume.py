@@ -21,6 +21,19 @@ def metrics_without_time(path: Path) -> list[dict[str, str]]:
     return [{k: v for k, v in row.items() if not k.startswith("time_")} for row in rows]
 
 
+def tensorboard_points(run_dir: Path) -> list[tuple[str, int, float]]:
+    """Every scalar (tag, step, value) in the run's event files, in file order."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    points = []
+    for path in sorted((run_dir / "tensorboard").iterdir()):
+        for event in EventFileLoader(str(path)).Load():
+            for value in event.summary.value:
+                if not value.tag.startswith("time/"):
+                    points.append((value.tag, event.step, value.tensor.float_val[0]))
+    return points
+
+
 def checkpoint_steps(run_dir: Path) -> list[int]:
     folder = run_dir / "checkpoint"
     if not folder.is_dir():
@@ -65,6 +78,8 @@ def test_sigkill_then_resume_reproduces_metrics(tmp_path: Path) -> None:
     got = metrics_without_time(crashed / "metrics.csv")
     assert [r["step"] for r in got] == [r["step"] for r in expected]
     assert got == expected
+    # TensorBoard: the events after the checkpoint were dropped, none is duplicated.
+    assert sorted(tensorboard_points(crashed)) == sorted(tensorboard_points(reference))
     # Updates happened before and after the kill, so the test exercises the agent state.
     trained = [r for r in expected if r["phase"] == "train" and r["loss_critic"]]
     assert int(trained[0]["step"]) < killed_at < int(trained[-1]["step"])

@@ -26,7 +26,15 @@ RENAMED = {("EnvConfig", "id"): "env"}
 
 @cache
 def field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings of a dataclass: the string literal right after each field."""
+    """Attribute docstrings of a dataclass (and its bases): the string right after a field."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):  # subclasses override the docs of their bases
+        if dataclasses.is_dataclass(klass):
+            docs.update(_own_field_docs(klass))
+    return docs
+
+
+def _own_field_docs(cls: type) -> dict[str, str]:
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     except (OSError, TypeError):
