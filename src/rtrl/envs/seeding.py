@@ -10,7 +10,7 @@ stream         index                    seeds
 ``"train"``    episode number           ``reset(seed=...)`` of the training env
 ``"eval"``     evaluation, episode      ``reset(seed=...)`` of the evaluation env
 ``"warmup"``   —                        uniform warm-up actions (``--warmup uniform``)
-``"agent"``    —                        the agent (it derives ``"init"``, ``"sampling"``)
+``"agent"``    —                        the agent (derives init/sampling seeds)
 ``"buffer"``   —                        replay sampling
 ============== ======================== ==============================================
 
