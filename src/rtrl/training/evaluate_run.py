@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from rtrl.envs import EnvConfig, derive_seed, make_env
+from rtrl.envs import derive_seed, make_env
 from rtrl.training.checkpoint import CheckpointError, latest_checkpoint, load_state
 from rtrl.training.evaluation import evaluate
 from rtrl.training.run_dir import RunDir, RunDirError
-from rtrl.training.spec import AGENTS
+from rtrl.training.spec import AGENTS, RunSpec
 
 
 def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[str, Any]:
@@ -21,25 +21,25 @@ def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[s
     checkpoint = latest_checkpoint(run_dir.checkpoint)
     if checkpoint is None:
         raise RunDirError(f"run folder {str(folder)!r} has no checkpoint yet")
-    agent_class, config_class = AGENTS[config["agent"]]
-    env_config = EnvConfig(**config["env"])
-    agent_fields = {
-        k: tuple(v) if isinstance(v, list) else v for k, v in config["agent_config"].items()
-    }
-    env = make_env(env_config)
-    agent = agent_class.from_env(config_class(**agent_fields), env, device="cpu", seed=0)
+    try:
+        spec = RunSpec.from_dict(config)
+    except (KeyError, TypeError, ValueError) as error:
+        raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error!r}") from None
+    env = make_env(spec.env)
+    agent_class = AGENTS[spec.agent][0]
+    agent = agent_class.from_env(spec.agent_config, env, device="cpu", seed=0)
     state = load_state(checkpoint)
     try:
         agent.load_state_dict(state["agent"])
     except (ValueError, KeyError) as error:
         raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
-    run_seed = config["train"]["seed"] if seed is None else seed
+    run_seed = spec.train.seed if seed is None else seed
     # A stream of its own, so these episodes differ from the ones logged during training.
     stats = evaluate(agent, env, episodes, derive_seed(run_seed, "rtrl-eval"), 0)
     env.close()
     return {
-        "agent": config["agent"],
-        "env": env_config.id,
+        "agent": spec.agent,
+        "env": spec.env.id,
         "step": int(state["loop"]["step"]),
         **stats.summary(),
     }

@@ -59,6 +59,20 @@ class RunSpec:
             "train": dataclasses.asdict(self.train),
         }
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunSpec:
+        """Inverse of :meth:`to_dict` (e.g. a run folder's config.json)."""
+        agent = data["agent"]
+        if agent not in AGENTS:
+            raise SpecError(f"unknown agent {agent!r}; choose one of {sorted(AGENTS)}")
+        config_class = AGENTS[agent][1]
+        fields = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in data["agent_config"].items()
+        }
+        return cls(
+            agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
+        )
+
 
 def _jsonable(data: dict[str, Any]) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in data.items()}
