@@ -24,6 +24,7 @@ from gymnasium.spaces import Box
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.buffers.batch import Batch
+from rtrl.nn.runtime import keep_freed_memory
 from rtrl.wrappers.layout import ObservationLayout
 
 STATE_DIM, ACTION_DIM = 17, 6
@@ -68,6 +69,8 @@ def make_agents(device: torch.device) -> dict[str, Any]:
         "RTAC separate (obs 23)": RTAC(
             RTACConfig(separate=True), obs(RT_DIM), act, layout, device=device
         ),
+        "SAC bf16 (obs 23)": SAC(SACConfig(bf16=True), obs(RT_DIM), act, layout, device=device),
+        "RTAC bf16 (obs 23)": RTAC(RTACConfig(bf16=True), obs(RT_DIM), act, layout, device=device),
     }
 
 
@@ -97,6 +100,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
+    keep_freed_memory()  # as rtrl train and rtrl bench do
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -122,6 +126,7 @@ def main() -> None:
         f"batch {args.batch_size}; medians of {args.updates} updates / {args.acts} acts"
     )
     print(f"{'agent':26s} {'update ms':>10s} {'act µs':>9s} {'act p99 µs':>11s}")
+    # act() is the numpy path on live parameter views (rtrl.agents.common).
     for name in agents:
         acs = sorted(act_s[name])
         p99 = acs[min(len(acs) - 1, int(0.99 * len(acs)))]

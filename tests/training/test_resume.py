@@ -152,3 +152,19 @@ def test_python_dash_m_is_the_cli() -> None:
     done = subprocess.run([sys.executable, "-m", "rtrl", "--help"], capture_output=True, text=True)
     assert done.returncode == 0
     assert "train" in done.stdout
+
+
+def test_fields_added_since_the_run_compare_at_their_defaults(tmp_path: Path) -> None:
+    import json
+
+    run_dir = tmp_path / "run"
+    args = ["train", "sac", *TINY, "--out", str(run_dir)]
+    assert run_rtrl(*args, "--steps", "200").returncode == 0
+    config = json.loads((run_dir / "config.json").read_text())
+    del config["agent_config"]["bf16"]  # as written by an rtrl without that field
+    (run_dir / "config.json").write_text(json.dumps(config))
+    resumed = run_rtrl(*args, "--steps", "400")
+    assert resumed.returncode == 0, resumed.stderr
+    refused = run_rtrl(*args, "--steps", "600", "--bf16")
+    assert refused.returncode == 2
+    assert "bf16" in refused.stderr

@@ -22,7 +22,7 @@ from torch import nn
 
 from rtrl.buffers.batch import Batch, Observation
 from rtrl.envs.seeding import derive_seed
-from rtrl.nn import TanhGaussian
+from rtrl.nn import NumpyPolicy, TanhGaussian
 from rtrl.wrappers.layout import ObservationLayout
 
 AgentT = TypeVar("AgentT", bound="OffPolicyAgent")
@@ -102,6 +102,11 @@ def make_adam(params: list[nn.Parameter], lr: float, device: torch.device) -> to
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
+def autocast(enabled: bool, device: torch.device) -> torch.autocast:
+    """bfloat16 autocast on ``device`` when ``enabled`` (the agents' ``bf16`` opt-in)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
+
+
 def mse_sum(predictions: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Sum over ensemble members of the MSE: ``(E, B)`` vs ``(B,)`` → 0-d."""
     return (predictions - target).square().mean(-1).sum()
@@ -111,7 +116,8 @@ class OffPolicyAgent:
     """Base of SAC and RTAC: spaces, device, generator, acting and ``state_dict`` plumbing.
 
     Subclasses build their networks (inside :func:`seeded_init`), set ``optimizer``, and
-    implement :meth:`update`, :meth:`_policy` (observations → action distribution) and
+    implement :meth:`update`, :meth:`_policy` (observations → action distribution),
+    :meth:`_actor_layers` (the same policy as affine layers, for numpy acting and export) and
     :meth:`_state_modules` (everything with tensors that a checkpoint must hold).
     """
 
@@ -137,6 +143,8 @@ class OffPolicyAgent:
         self.action_dim = box_action_dim(action_space, self.name)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(derive_seed(seed, "sampling"))
+        self._acting: NumpyPolicy | None = None
+        self._noise = torch.empty(self.action_dim)  # acting noise, drawn in place (CPU path)
 
     @classmethod
     def from_env(
@@ -160,6 +168,12 @@ class OffPolicyAgent:
         """One gradient step on ``batch``; returns detached 0-d ``train/...`` metrics."""
         raise NotImplementedError
 
+    def draw_noise(self, count: int, shape: torch.Size) -> list[torch.Tensor]:
+        """``count`` standard-normal tensors of ``shape`` from the agent's generator, in order."""
+        return [
+            torch.randn(shape, generator=self.generator, device=self.device) for _ in range(count)
+        ]
+
     def _policy(self, obs: torch.Tensor) -> TanhGaussian:
         """The acting distribution for observations ``(B, obs_dim)``."""
         raise NotImplementedError
@@ -168,23 +182,76 @@ class OffPolicyAgent:
         """Named modules whose ``state_dict`` a checkpoint holds."""
         raise NotImplementedError
 
-    @torch.inference_mode()
+    def _actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The acting policy's layers as ``(weight (in, out), bias (out,))`` parameter views."""
+        raise NotImplementedError
+
     def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
         """One observation ``(obs_dim,)`` → one action ``(action_dim,)`` float32 in [-1, 1].
 
+        On the CPU the policy runs as numpy matrix-vector products on views of the live
+        parameters (no copy, always current: optimiser steps and ``load_state_dict`` change
+        them in place), several times faster than torch's per-op dispatch; the noise still
+        comes from the agent's generator, so the random stream is the same on every path.
+
         Args:
-            obs: a numpy array (or anything ``torch.as_tensor`` takes) of shape ``(obs_dim,)``.
+            obs: a numpy array (or anything ``np.asarray`` takes) of shape ``(obs_dim,)``.
             deterministic: return ``tanh(mean)`` instead of sampling with the agent's generator.
         """
+        if self.device.type != "cpu":
+            return self._act_torch(obs, deterministic)
+        x = np.asarray(obs, dtype=np.float32)
+        self._check_obs_shape(x.shape)
+        noise = None
+        if not deterministic:  # the numbers torch.randn(A, generator=...) would give
+            noise = self._noise.normal_(generator=self.generator).numpy()
+        return self._acting_policy().act(x, deterministic, noise)
+
+    def numpy_policy(self, *, seed: int | None = None) -> NumpyPolicy:
+        """A torch-free copy of the acting policy; ``.save(path)`` exports it to ``.npz``.
+
+        Args:
+            seed: seed of the copy's own noise generator (stochastic actions).
+        """
+        # order="K" keeps each view's memory layout, so that the copy runs the same BLAS
+        # kernels as act() and gives bit-identical actions.
+        layers = [
+            (w.detach().cpu().numpy().copy(order="K"), b.detach().cpu().numpy().copy())
+            for w, b in self._actor_layers()
+        ]
+        metadata = {
+            "agent": self.name,
+            "obs_dim": self.obs_dim,
+            "action_dim": self.action_dim,
+            "layout": None if self.layout is None else self.layout.to_dict(),
+        }
+        return NumpyPolicy(layers, seed=seed, metadata=metadata)
+
+    def _acting_policy(self) -> NumpyPolicy:
+        """A :class:`NumpyPolicy` on views of the actor's parameters (built on first use).
+
+        The views share the parameters' storage, which optimiser steps and Pop-Art update
+        in place; :meth:`load_state_dict` drops them anyway, in case it ever assigns.
+        """
+        if self._acting is None:
+            views = [(w.detach().numpy(), b.detach().numpy()) for w, b in self._actor_layers()]
+            self._acting = NumpyPolicy(views)
+        return self._acting
+
+    @torch.inference_mode()
+    def _act_torch(self, obs: Any, deterministic: bool) -> np.ndarray:
+        """:meth:`act` through torch (accelerator devices)."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        if x.shape != (self.obs_dim,):
-            raise ValueError(
-                f"{self.name}.act expects one observation of shape ({self.obs_dim},), "
-                f"got {tuple(x.shape)}"
-            )
+        self._check_obs_shape(tuple(x.shape))
         pi = self._policy(x.unsqueeze(0))
         action = pi.mode() if deterministic else pi.sample(self.generator)
         return action[0].cpu().numpy()
+
+    def _check_obs_shape(self, shape: tuple[int, ...]) -> None:
+        if shape != (self.obs_dim,):
+            raise ValueError(
+                f"{self.name}.act expects one observation of shape ({self.obs_dim},), got {shape}"
+            )
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, targets, optimiser, Pop-Art, generator, layout and config (plain types)."""
@@ -231,6 +298,7 @@ class OffPolicyAgent:
             check_same_shapes(name, module.state_dict(), saved[name])
         for name, module in modules.items():
             module.load_state_dict(saved[name])
+        self._acting = None
         self.optimizer.load_state_dict(state["optimizer"])
         generator = state["generator"]
         if generator["device"] == self.device.type:

@@ -32,6 +32,7 @@ from torch import nn
 
 from rtrl.agents.common import (
     OffPolicyAgent,
+    autocast,
     check_config,
     flat,
     make_adam,
@@ -68,6 +69,9 @@ class RTACConfig:
     """Normalise value targets with Pop-Art (as the paper's runs; needed with merged nets)."""
     pop_art_beta: float = 3e-4
     """Floor of the Pop-Art statistics step size (the paper's "Pop-Art alpha")."""
+    bf16: bool = False
+    """Opt-in: matrix products of the losses in bfloat16 (torch.autocast): faster on CPUs
+    with AVX-512-BF16/AMX and on GPUs, less precise; values and log-probs stay float32."""
     beta: float = 0.2
     """Policy-loss weight β in β·policy + (1 − β)·value (paper Eq. loss)."""
     separate: bool = False
@@ -162,7 +166,9 @@ class RTAC(OffPolicyAgent):
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on ``batch``; returns detached 0-d metrics."""
-        loss = self.losses(batch)
+        noise = self.draw_noise(1, batch.action.shape)[0]  # ε of ã
+        with autocast(self.config.bf16, self.device):
+            loss = self.losses(batch, noise)
         self.optimizer.zero_grad(set_to_none=True)
         loss.total.backward()
         self.optimizer.step()
@@ -176,17 +182,23 @@ class RTAC(OffPolicyAgent):
             **self.popart.metrics(),
         }
 
-    def losses(self, batch: Batch) -> RTACLoss:
+    def losses(self, batch: Batch, noise: torch.Tensor | None = None) -> RTACLoss:
         """Steps (1)–(5) of the module docstring: the named loss terms for ``batch``.
 
         Step (2) updates the Pop-Art statistics and rescales the value heads in place; it
-        has to sit between the target and the losses (DESIGN.md's order). Noise for ``ã``
-        comes from the agent's generator.
+        has to sit between the target and the losses (DESIGN.md's order).
+
+        Args:
+            batch: the transitions.
+            noise: standard-normal ``ε`` ``(B, A)`` of ``ã``; drawn from the agent's
+                generator when ``None``.
         """
+        if noise is None:
+            noise = self.draw_noise(1, batch.action.shape)[0]
         cfg = self.config
         bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
         features = self.model.features(flat(batch.obs))
-        action, log_prob = self.model.policy(features).rsample(self.generator)  # ã ~ π(·|x_t)
+        action, log_prob = self.model.policy(features).reparameterize(noise)  # ã ~ π(·|x_t)
         next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã), graph to ã
 
         y = self.value_target(batch, next_x, log_prob)  # (1), under no_grad
@@ -222,6 +234,9 @@ class RTAC(OffPolicyAgent):
 
     def _policy(self, obs: torch.Tensor) -> TanhGaussian:
         return self.model.act_policy(obs)
+
+    def _actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return self.model.actor_layers()
 
     def _state_modules(self) -> dict[str, nn.Module]:
         modules: dict[str, nn.Module] = {"model": self.model, "model_target": self.model_target}

@@ -47,6 +47,10 @@ class RTACNetworks(nn.Module):
         """``π(·|x)`` computing only what acting needs."""
         raise NotImplementedError
 
+    def actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The policy's path as ``(weight (in, out), bias (out,))`` parameter views."""
+        raise NotImplementedError
+
     def value_at(self, x: torch.Tensor, *, frozen: bool = False) -> torch.Tensor:
         """``values(features(x))``: ``(B, obs_dim)`` → ``(E, B)``.
 
@@ -88,6 +92,12 @@ class MergedActorCritic(RTACNetworks):
         """Network 1's trunk alone, then its policy head."""
         return self.policy_heads[0](self.trunk.member(x, 0))
 
+    def actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Network 1's trunk layers, then its policy head."""
+        head = self.policy_heads[0]
+        assert isinstance(head, TanhGaussianHead)
+        return [*self.trunk.member_layers(0), head.affine_layer()]
+
 
 class SeparateActorCritic(RTACNetworks):
     """An actor network and two value networks, all on ``s ⊕ a`` (``separate=True``)."""
@@ -116,3 +126,7 @@ class SeparateActorCritic(RTACNetworks):
     def act_policy(self, x: torch.Tensor) -> TanhGaussian:
         """The actor network."""
         return self.actor(x)
+
+    def actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The actor network's layers."""
+        return self.actor.affine_layers()

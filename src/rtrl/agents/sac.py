@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -34,6 +35,7 @@ from torch import nn
 
 from rtrl.agents.common import (
     OffPolicyAgent,
+    autocast,
     check_config,
     flat,
     make_adam,
@@ -75,6 +77,9 @@ class SACConfig:
     """Normalise value targets with Pop-Art (as the paper's runs); off gives canonical SAC."""
     pop_art_beta: float = 3e-4
     """Floor of the Pop-Art statistics step size (the paper's "Pop-Art alpha")."""
+    bf16: bool = False
+    """Opt-in: matrix products of the losses in bfloat16 (torch.autocast): faster on CPUs
+    with AVX-512-BF16/AMX and on GPUs, less precise; values and log-probs stay float32."""
     auto_entropy: bool = False
     """Learn the entropy coefficient (starting at entropy_scale) instead of fixing it."""
     target_entropy: float | None = None
@@ -183,7 +188,9 @@ class SAC(OffPolicyAgent):
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on ``batch``; returns detached 0-d metrics."""
-        loss = self.losses(batch)
+        noise = self.draw_noise(2, batch.action.shape)  # ε' for a' (step 1), then ε for ã
+        with autocast(self.config.bf16, self.device):
+            loss = self.losses(batch, noise)
         self.optimizer.zero_grad(set_to_none=True)
         loss.total().backward()
         self.optimizer.step()
@@ -201,20 +208,27 @@ class SAC(OffPolicyAgent):
             metrics["train/entropy_scale"] = self.temperature()  # after this step
         return metrics
 
-    def losses(self, batch: Batch) -> SACLoss:
+    def losses(self, batch: Batch, noise: Sequence[torch.Tensor] | None = None) -> SACLoss:
         """Steps (1)–(5) of the module docstring: the named loss terms for ``batch``.
 
         Step (2) updates the Pop-Art statistics and rescales the Q output layer in place;
         it has to sit between the target and the losses (DESIGN.md's order).
+
+        Args:
+            batch: the transitions.
+            noise: standard-normal ``(ε', ε)``, each ``(B, A)``, for ``a'`` and ``ã``; drawn
+                from the agent's generator, in this order, when ``None``.
         """
+        if noise is None:
+            noise = self.draw_noise(2, batch.action.shape)
         alpha = self.entropy_coefficient()
         obs = flat(batch.obs)
-        y = self.q_target(batch, alpha)  # (1)
+        y = self.q_target(batch, alpha, noise[0])  # (1)
         self.popart.update_(y, [self.critic.output_layer])  # (2)
         q = self.critic(torch.cat([obs, batch.action], -1)).squeeze(-1)  # (2, B)
         critic = mse_sum(q, self.popart.normalize(y))  # (3), (4)
 
-        action, log_prob = self.actor(obs).rsample(self.generator)  # (5): ã ~ π(·|s)
+        action, log_prob = self.actor(obs).reparameterize(noise[1])  # (5): ã ~ π(·|s)
         q_pi = self.critic(torch.cat([obs, action], -1), frozen=True).squeeze(-1).amin(0)
         actor = (alpha * log_prob - self.popart.unnormalize(q_pi)).mean()
         actor = self.popart.normalize(actor)
@@ -223,11 +237,19 @@ class SAC(OffPolicyAgent):
         return SACLoss(critic, actor, alpha_loss, log_prob.detach())
 
     @torch.no_grad()
-    def q_target(self, batch: Batch, alpha: float | torch.Tensor) -> torch.Tensor:
-        """Step (1): the un-normalised critic target ``y`` ``(B,)`` (no gradient)."""
+    def q_target(
+        self, batch: Batch, alpha: float | torch.Tensor, noise: torch.Tensor
+    ) -> torch.Tensor:
+        """Step (1): the un-normalised critic target ``y`` ``(B,)`` (no gradient).
+
+        Args:
+            batch: the transitions.
+            alpha: the entropy coefficient.
+            noise: standard-normal ``ε'`` ``(B, A)`` of ``a' ~ π(·|s')``.
+        """
         cfg = self.config
         next_obs = flat(batch.next_obs)
-        next_action, next_log_prob = self.actor(next_obs).rsample(self.generator)
+        next_action, next_log_prob = self.actor(next_obs).reparameterize(noise)
         q_next = self.critic_target(torch.cat([next_obs, next_action], -1))
         q_next = self.popart_target.unnormalize(q_next.squeeze(-1).amin(0))
         bootstrap = cfg.gamma * (1.0 - batch.terminated)
@@ -235,6 +257,9 @@ class SAC(OffPolicyAgent):
 
     def _policy(self, obs: torch.Tensor) -> TanhGaussian:
         return self.actor(obs)
+
+    def _actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        return self.actor.affine_layers()
 
     def _state_modules(self) -> dict[str, nn.Module]:
         modules: dict[str, nn.Module] = {

@@ -169,6 +169,11 @@ class EnsembleMLP(nn.Module):
                 x = torch.relu(x)
         return x
 
+    def member_layers(self, index: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Member ``index``'s layers as ``(weight (in, out), bias (out,))`` parameter views."""
+        layers = [layer for layer in self.layers if isinstance(layer, EnsembleLinear)]
+        return [(layer.weight[index], layer.bias[index, 0]) for layer in layers]
+
     def member(self, x: torch.Tensor, index: int) -> torch.Tensor:
         """Member ``index`` alone: ``(B, in)`` → ``(B, out)``; the lean acting path."""
         last = len(self.layers) - 1

@@ -61,13 +61,20 @@ class TanhGaussian(NamedTuple):
         return torch.tanh(torch.addcmul(self.mean, self.log_std.exp(), noise))
 
     def rsample(self, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised sample and its log-probability.
+        """Reparameterised sample and its log-probability, noise drawn from ``generator``.
 
         Returns:
             ``(action, log_prob)``: ``(B, A)`` in ``(-1, 1)`` (differentiable with respect to
             ``mean`` and ``log_std``) and ``(B,)``.
         """
-        noise = self._noise(generator)
+        return self.reparameterize(self._noise(generator))
+
+    def reparameterize(self, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`rsample` for given standard-normal ``noise`` ``ε`` ``(B, A)``: ``tanh(μ + σ·ε)``.
+
+        Drawing the noise outside lets an update take all its randomness up front (one
+        generator, fixed order) and keeps the loss a pure function of its inputs.
+        """
         u = torch.addcmul(self.mean, self.log_std.exp(), noise)
         return torch.tanh(u), gaussian_log_prob(noise, self.log_std) - tanh_log_det(u)
 
@@ -99,8 +106,13 @@ class TanhGaussianHead(nn.Module):
 
     def forward(self, h: torch.Tensor) -> TanhGaussian:
         """Features ``(B, H)`` → distribution over ``(B, A)`` actions."""
-        mean, log_std = self.linear(h).chunk(2, dim=-1)
+        # .float(): under bf16 autocast the log-probability math stays float32 (a no-op else).
+        mean, log_std = self.linear(h).float().chunk(2, dim=-1)
         return TanhGaussian(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
+
+    def affine_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(weight (H, 2·A), bias (2·A,))``, views of the parameters (for numpy acting)."""
+        return self.linear.weight.T, self.linear.bias
 
 
 class TanhGaussianPolicy(nn.Module):
@@ -120,3 +132,8 @@ class TanhGaussianPolicy(nn.Module):
     def forward(self, x: torch.Tensor) -> TanhGaussian:
         """Observations ``(B, in_features)`` → distribution over ``(B, A)`` actions."""
         return self.head(self.trunk(x))
+
+    def affine_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Every layer as ``(weight (in, out), bias (out,))``, views of the parameters."""
+        linears = [m for m in self.trunk if isinstance(m, nn.Linear)]
+        return [(m.weight.T, m.bias) for m in linears] + [self.head.affine_layer()]

@@ -18,6 +18,7 @@ NON_ALGORITHMIC = frozenset(
         "log_every",
         "device",
         "progress",
+        "threads",
     }
 )
 
@@ -68,6 +69,10 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar on a terminal (never when output is not a terminal)."""
 
+    threads: int = 0
+    """CPU threads for torch (0: torch's default, one per core). 1 is faster when another
+    busy process shares the cores; a resumed run reproduces exactly with the same count."""
+
     def __post_init__(self) -> None:
         positive = (
             "steps",
@@ -82,6 +87,8 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 0:
+            raise ValueError(f"threads must be >= 0 (0: torch's default), got {self.threads!r}")
         if not isinstance(self.start_training, int) or self.start_training < 0:
             raise ValueError(f"start_training must be >= 0, got {self.start_training!r}")
         if not isinstance(self.seed, int) or self.seed < 0:

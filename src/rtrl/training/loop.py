@@ -11,6 +11,7 @@ reproduces the uninterrupted one exactly (on the CPU, same thread count).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import time
@@ -24,6 +25,7 @@ import torch
 from rtrl.agents import Agent
 from rtrl.buffers import ReplayBuffer
 from rtrl.envs import derive_seed, make_env
+from rtrl.nn.runtime import keep_freed_memory
 from rtrl.training.checkpoint import (
     BUFFER_FILE,
     CheckpointError,
@@ -117,7 +119,10 @@ class Trainer:
 
     def __init__(self, spec: RunSpec, run_dir: RunDir):
         self.spec, self.run_dir, self.config = spec, run_dir, spec.train
-        self._stored = self._check_stored_config()
+        self._check_stored_config()
+        keep_freed_memory()  # no page faults on the update's activations (rtrl.nn.runtime)
+        if self.config.threads > 0:
+            torch.set_num_threads(self.config.threads)
         self.env = make_env(spec.env)
         self.eval_env = make_env(spec.env)
         agent_class = AGENTS[spec.agent][0]
@@ -139,10 +144,14 @@ class Trainer:
         self._stop_signal: int | None = None
         self._window_clock = (time.perf_counter(), 0)
 
-    def _check_stored_config(self) -> dict[str, Any] | None:
+    def _check_stored_config(self) -> None:
         stored = self.run_dir.read_config()
         if stored is None or self.config.force:
-            return stored
+            return
+        # Fields added to rtrl since the run was made compare at their defaults; a config
+        # that no longer parses is compared as written (the differences are named below).
+        with contextlib.suppress(KeyError, TypeError, ValueError):
+            stored = RunSpec.from_dict(stored).to_dict()
         differences = config_differences(stored, self.spec.to_dict(), NON_ALGORITHMIC)
         if differences:
             raise RunDirError(
@@ -150,7 +159,6 @@ class Trainer:
                 f"{'; '.join(differences)}; pass --force to continue it anyway or choose "
                 "another --out"
             )
-        return stored
 
     def run(self) -> RunResult:
         finished = self._finished_steps()

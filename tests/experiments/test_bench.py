@@ -1,0 +1,59 @@
+"""``rtrl bench``: the quick mode runs every measurement and reports sane numbers."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+from rtrl.experiments.bench import QUICK, run_bench
+from tests.cli_runner import run_rtrl
+
+# One thread: on a busy shared machine two spinning OpenMP threads slow an update 40-fold.
+TINY = dataclasses.replace(QUICK, steps=20, updates=3, acts=20, threads=1)
+HAS_SB3 = importlib.util.find_spec("stable_baselines3") is not None
+
+
+@pytest.mark.skipif(not HAS_SB3, reason="needs stable-baselines3 (the bench extra)")
+def test_quick_bench_measures_every_contestant() -> None:
+    lines: list[str] = []
+    threads = torch.get_num_threads()
+    rows = run_bench(TINY, echo=lines.append)
+    assert [row["agent"] for row in rows] == ["sb3", "sac", "rtac"]
+    by_agent = {row["agent"]: row for row in rows}
+    assert by_agent["sb3"]["ratio_to_sb3"] == 1.0
+    for row in rows:
+        assert row["steps_per_s"] > 0
+        assert row["ms_per_update"] > 0
+        assert 0 < row["floor_fraction"] < 5  # a fraction of the FLOP floor, not a unit slip
+        assert 0 < row["act_us_median"] <= row["act_us_p99"]
+    for agent in ("sac", "rtac"):
+        assert by_agent[agent]["numpy_us_median"] > 0
+        assert by_agent[agent]["gflop_per_update"] > 0
+    assert any("GFLOP/s" in line for line in lines)  # the machine's measured matmul peak
+    assert torch.get_num_threads() == threads  # the thread setting did not leak
+
+
+def test_cli_quick_bench_writes_csv(tmp_path: Path) -> None:
+    out = tmp_path / "bench.csv"
+    done = run_rtrl(
+        "bench", "--quick", "--agents", "rtac", "--steps", "20", "--updates", "3",
+        "--acts", "20", "--threads", "1", "--csv", str(out),
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "steps/s" in done.stdout
+    with open(out, newline="") as file:
+        (row,) = list(csv.DictReader(file))
+    assert row["agent"] == "rtac"
+    assert float(row["steps_per_s"]) > 0
+
+
+def test_cli_refuses_an_unknown_contestant() -> None:
+    done = run_rtrl("bench", "--quick", "--agents", "td3")
+    assert done.returncode != 0
+    assert "td3" in done.stderr
+    assert "Traceback" not in done.stderr
