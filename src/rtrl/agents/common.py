@@ -10,7 +10,6 @@ seeded with ``derive_seed(seed, "sampling")``.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import warnings
 from collections.abc import Iterator
 from typing import Any, TypeVar
@@ -20,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rtrl.agents.config import config_to_dict
 from rtrl.buffers.batch import Batch, Observation
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import NumpyPolicy, TanhGaussian
@@ -27,35 +27,6 @@ from rtrl.wrappers.layout import ObservationLayout
 
 AgentT = TypeVar("AgentT", bound="OffPolicyAgent")
 FORMAT_VERSION = 1
-
-
-def check_config(config: Any) -> None:
-    """Validate the fields SAC and RTAC configs share; ``ValueError`` naming the bad ones.
-
-    Also turns ``hidden_sizes`` into a tuple (configs rebuilt from JSON hold lists).
-    """
-    object.__setattr__(config, "hidden_sizes", tuple(config.hidden_sizes))
-    checks = {
-        "batch_size": config.batch_size >= 1,
-        "hidden_sizes": len(config.hidden_sizes) > 0 and min(config.hidden_sizes) >= 1,
-        "lr": config.lr > 0,
-        "gamma": 0.0 <= config.gamma <= 1.0,
-        "tau": 0.0 < config.tau <= 1.0,
-        "reward_scale": config.reward_scale > 0,
-        "entropy_scale": config.entropy_scale >= 0,
-        "pop_art_beta": 0.0 < config.pop_art_beta <= 1.0,
-    }
-    bad = [name for name, ok in checks.items() if not ok]
-    if bad:
-        shown = ", ".join(f"{name}={getattr(config, name)!r}" for name in bad)
-        raise ValueError(f"invalid {type(config).__name__}: {shown}")
-
-
-def config_to_dict(config: Any) -> dict[str, Any]:
-    """A dataclass config as plain JSON/``weights_only``-safe values (tuples → lists)."""
-    return {
-        k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
-    }
 
 
 def box_action_dim(space: gym.Space[Any], agent: str) -> int:

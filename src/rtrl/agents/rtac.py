@@ -33,12 +33,12 @@ from torch import nn
 from rtrl.agents.common import (
     OffPolicyAgent,
     autocast,
-    check_config,
     flat,
     make_adam,
     mse_sum,
     seeded_init,
 )
+from rtrl.agents.config import AgentConfig
 from rtrl.agents.rtac_networks import MergedActorCritic, RTACNetworks, SeparateActorCritic
 from rtrl.buffers.batch import Batch
 from rtrl.nn import IdentityNormalizer, PopArt, TanhGaussian, polyak_, target_copy
@@ -48,37 +48,16 @@ _WRAP_HINT = "wrap the env as rtrl.wrappers.RealTimeMDP(env) (flat form, the def
 
 
 @dataclasses.dataclass(frozen=True)
-class RTACConfig:
+class RTACConfig(AgentConfig):
     """RTAC hyperparameters (paper Table 2 defaults)."""
 
-    batch_size: int = 256
-    """Transitions per gradient step."""
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of every MLP (ReLU)."""
-    lr: float = 3e-4
-    """Adam learning rate."""
-    gamma: float = 0.99
-    """Discount factor γ."""
-    tau: float = 0.005
-    """Polyak coefficient τ of the target networks and target Pop-Art statistics."""
-    reward_scale: float = 5.0
-    """Rewards are multiplied by this inside the losses."""
-    entropy_scale: float = 1.0
-    """Entropy coefficient on the scaled rewards (α = entropy_scale / reward_scale = 0.2)."""
-    pop_art: bool = True
-    """Normalise value targets with Pop-Art (as the paper's runs; needed with merged nets)."""
-    pop_art_beta: float = 3e-4
-    """Floor of the Pop-Art statistics step size (the paper's "Pop-Art alpha")."""
-    bf16: bool = False
-    """Opt-in: matrix products of the losses in bfloat16 (torch.autocast): faster on CPUs
-    with AVX-512-BF16/AMX and on GPUs, less precise; values and log-probs stay float32."""
     beta: float = 0.2
     """Policy-loss weight β in β·policy + (1 − β)·value (paper Eq. loss)."""
     separate: bool = False
     """Separate actor and value networks instead of merged ones."""
 
     def __post_init__(self) -> None:
-        check_config(self)
+        super().__post_init__()
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"invalid RTACConfig: beta={self.beta!r} (must be in [0, 1])")
 

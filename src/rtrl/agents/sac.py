@@ -36,12 +36,12 @@ from torch import nn
 from rtrl.agents.common import (
     OffPolicyAgent,
     autocast,
-    check_config,
     flat,
     make_adam,
     mse_sum,
     seeded_init,
 )
+from rtrl.agents.config import AgentConfig
 from rtrl.buffers.batch import Batch
 from rtrl.nn import (
     EnsembleMLP,
@@ -56,37 +56,16 @@ from rtrl.wrappers.layout import ObservationLayout
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
+class SACConfig(AgentConfig):
     """SAC hyperparameters (paper Table 2 defaults)."""
 
-    batch_size: int = 256
-    """Transitions per gradient step."""
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of every MLP (ReLU)."""
-    lr: float = 3e-4
-    """Adam learning rate."""
-    gamma: float = 0.99
-    """Discount factor γ."""
-    tau: float = 0.005
-    """Polyak coefficient τ of the target networks and target Pop-Art statistics."""
-    reward_scale: float = 5.0
-    """Rewards are multiplied by this inside the losses."""
-    entropy_scale: float = 1.0
-    """Entropy coefficient on the scaled rewards (α = entropy_scale / reward_scale = 0.2)."""
-    pop_art: bool = True
-    """Normalise value targets with Pop-Art (as the paper's runs); off gives canonical SAC."""
-    pop_art_beta: float = 3e-4
-    """Floor of the Pop-Art statistics step size (the paper's "Pop-Art alpha")."""
-    bf16: bool = False
-    """Opt-in: matrix products of the losses in bfloat16 (torch.autocast): faster on CPUs
-    with AVX-512-BF16/AMX and on GPUs, less precise; values and log-probs stay float32."""
     auto_entropy: bool = False
     """Learn the entropy coefficient (starting at entropy_scale) instead of fixing it."""
     target_entropy: float | None = None
     """Entropy target of auto_entropy; None means −action_dim."""
 
     def __post_init__(self) -> None:
-        check_config(self)
+        super().__post_init__()
         if self.auto_entropy and self.entropy_scale <= 0:
             raise ValueError(
                 f"auto_entropy needs entropy_scale > 0 (its initial value), "

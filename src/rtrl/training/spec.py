@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
+from rtrl.agents.config import config_to_dict
 from rtrl.envs import EnvConfig
 from rtrl.training.config import TrainConfig
 from rtrl.training.run_dir import default_run_dir
@@ -55,7 +56,7 @@ class RunSpec:
         return {
             "agent": self.agent,
             "env": dataclasses.asdict(self.env),
-            "agent_config": _jsonable(dataclasses.asdict(self.agent_config)),
+            "agent_config": config_to_dict(self.agent_config),
             "train": dataclasses.asdict(self.train),
         }
 
@@ -72,7 +73,3 @@ class RunSpec:
         return cls(
             agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
         )
-
-
-def _jsonable(data: dict[str, Any]) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in data.items()}
