@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from rtrl.buffers.batch import Batch
+from rtrl.nn.numpy_policy import NumpyPolicy
 
 
 @runtime_checkable
@@ -29,6 +30,10 @@ class Agent(Protocol):
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on ``batch``; returns detached 0-d metric tensors (``train/...``)."""
+        ...
+
+    def numpy_policy(self, *, seed: int | None = None) -> NumpyPolicy:
+        """A torch-free copy of the acting policy (``.save(path)`` writes an ``.npz``)."""
         ...
 
     def state_dict(self) -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""The ``rtrl`` command: ``rtrl train``, ``rtrl eval``, ``rtrl bench``, ``rtrl plot``.
+"""The ``rtrl`` command: ``rtrl train``, ``rtrl eval``, ``rtrl export``, ``rtrl bench``,
+``rtrl plot``.
 
 The CLI only parses typed configs and calls the library; user errors end with one line on
 stderr and a non-zero exit status, never a traceback.
@@ -14,7 +15,7 @@ from rtrl.cli.errors import UserError, user_errors
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rtrl.cli import bench, evaluate, plot, train
+    from rtrl.cli import bench, evaluate, export, plot, train
 
     parser = argparse.ArgumentParser(
         prog="rtrl",
@@ -23,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     train.add_parser(commands)
     evaluate.add_parser(commands)
+    export.add_parser(commands)
     bench.add_parser(commands)
     plot.add_parser(commands)
     return parser

@@ -1,10 +1,11 @@
-"""Evaluate the latest checkpoint of a run folder (``rtrl eval``)."""
+"""A run folder's agent from its latest checkpoint: ``rtrl eval`` and ``rtrl export``."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
+from rtrl.agents import Agent
 from rtrl.envs import derive_seed, make_env
 from rtrl.training.checkpoint import CheckpointError, latest_checkpoint, load_state
 from rtrl.training.evaluation import evaluate
@@ -12,8 +13,17 @@ from rtrl.training.run_dir import RunDir, RunDirError
 from rtrl.training.spec import AGENTS, RunSpec
 
 
-def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[str, Any]:
-    """Deterministic return of the run's latest checkpoint over ``episodes`` episodes."""
+class RunAgent(NamedTuple):
+    """A run folder's agent, restored from its latest checkpoint."""
+
+    spec: RunSpec
+    agent: Agent
+    step: int
+    """Env steps of the checkpoint."""
+
+
+def load_run_agent(folder: Path) -> RunAgent:
+    """Rebuild the agent of run folder ``folder`` from its latest checkpoint (on the CPU)."""
     run_dir = RunDir(folder)
     config = run_dir.read_config()
     if config is None:
@@ -26,20 +36,22 @@ def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[s
     except (KeyError, TypeError, ValueError) as error:
         raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error!r}") from None
     env = make_env(spec.env)
-    agent_class = AGENTS[spec.agent][0]
-    agent = agent_class.from_env(spec.agent_config, env, device="cpu", seed=0)
+    agent = AGENTS[spec.agent][0].from_env(spec.agent_config, env, device="cpu", seed=0)
+    env.close()
     state = load_state(checkpoint)
     try:
         agent.load_state_dict(state["agent"])
     except (ValueError, KeyError) as error:
         raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
+    return RunAgent(spec, agent, int(state["loop"]["step"]))
+
+
+def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[str, Any]:
+    """Deterministic return of the run's latest checkpoint over ``episodes`` episodes."""
+    spec, agent, step = load_run_agent(folder)
+    env = make_env(spec.env)
     run_seed = spec.train.seed if seed is None else seed
     # A stream of its own, so these episodes differ from the ones logged during training.
     stats = evaluate(agent, env, episodes, derive_seed(run_seed, "rtrl-eval"), 0)
     env.close()
-    return {
-        "agent": spec.agent,
-        "env": spec.env.id,
-        "step": int(state["loop"]["step"]),
-        **stats.summary(),
-    }
+    return {"agent": spec.agent, "env": spec.env.id, "step": step, **stats.summary()}
