@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, TypeVar
 
 import gymnasium as gym
@@ -22,7 +22,7 @@ from torch import nn
 from rtrl.agents.config import config_to_dict
 from rtrl.buffers.batch import Batch, Observation
 from rtrl.envs.seeding import derive_seed
-from rtrl.nn import NumpyPolicy, TanhGaussian
+from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
 from rtrl.wrappers.layout import ObservationLayout
 
 AgentT = TypeVar("AgentT", bound="OffPolicyAgent")
@@ -116,6 +116,10 @@ class OffPolicyAgent:
         self.generator.manual_seed(derive_seed(seed, "sampling"))
         self._acting: NumpyPolicy | None = None
         self._noise = torch.empty(self.action_dim)  # acting noise, drawn in place (CPU path)
+        # One scalar value normaliser per agent (DESIGN.md "Pop-Art"), identity without it.
+        normalizer = PopArt(config.pop_art_beta) if config.pop_art else IdentityNormalizer()
+        self.popart: PopArt | IdentityNormalizer = normalizer.to(self.device)
+        self.popart_target = target_copy(self.popart)
 
     @classmethod
     def from_env(
@@ -144,6 +148,19 @@ class OffPolicyAgent:
         return [
             torch.randn(shape, generator=self.generator, device=self.device) for _ in range(count)
         ]
+
+    def _update_targets(
+        self, params: Sequence[torch.Tensor], targets: Sequence[torch.Tensor]
+    ) -> None:
+        """Polyak-average ``targets`` towards ``params`` and the target Pop-Art statistics (τ)."""
+        polyak_(targets, params, self.config.tau)
+        self.popart_target.follow_(self.popart, self.config.tau)
+
+    def _normalizer_modules(self) -> dict[str, nn.Module]:
+        """The Pop-Art modules a checkpoint holds (none without Pop-Art)."""
+        if not self.config.pop_art:
+            return {}
+        return {"popart": self.popart, "popart_target": self.popart_target}
 
     def _policy(self, obs: torch.Tensor) -> TanhGaussian:
         """The acting distribution for observations ``(B, obs_dim)``."""

@@ -41,7 +41,7 @@ from rtrl.agents.common import (
 from rtrl.agents.config import AgentConfig
 from rtrl.agents.rtac_networks import MergedActorCritic, RTACNetworks, SeparateActorCritic
 from rtrl.buffers.batch import Batch
-from rtrl.nn import IdentityNormalizer, PopArt, TanhGaussian, polyak_, target_copy
+from rtrl.nn import TanhGaussian, target_copy
 from rtrl.wrappers.layout import ObservationLayout
 
 _WRAP_HINT = "wrap the env as rtrl.wrappers.RealTimeMDP(env) (flat form, the default)"
@@ -136,9 +136,6 @@ class RTAC(OffPolicyAgent):
             model = networks(self.obs_dim, self.action_dim, config.hidden_sizes)
         self.model: RTACNetworks = model.to(self.device)
         self.model_target = target_copy(self.model)
-        normalizer = PopArt(config.pop_art_beta) if config.pop_art else IdentityNormalizer()
-        self.popart = normalizer.to(self.device)
-        self.popart_target = target_copy(self.popart)
         self.optimizer = make_adam(list(self.model.parameters()), config.lr, self.device)
         self._params = list(self.model.parameters())
         self._target_params = list(self.model_target.parameters())
@@ -151,8 +148,7 @@ class RTAC(OffPolicyAgent):
         self.optimizer.zero_grad(set_to_none=True)
         loss.total.backward()
         self.optimizer.step()
-        polyak_(self._target_params, self._params, self.config.tau)
-        self.popart_target.follow_(self.popart, self.config.tau)
+        self._update_targets(self._params, self._target_params)
         return {
             "train/loss_critic": loss.value.detach(),
             "train/loss_actor": loss.policy.detach(),
@@ -219,6 +215,5 @@ class RTAC(OffPolicyAgent):
 
     def _state_modules(self) -> dict[str, nn.Module]:
         modules: dict[str, nn.Module] = {"model": self.model, "model_target": self.model_target}
-        if self.config.pop_art:
-            modules.update(popart=self.popart, popart_target=self.popart_target)
+        modules.update(self._normalizer_modules())
         return modules

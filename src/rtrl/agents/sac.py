@@ -45,11 +45,8 @@ from rtrl.agents.config import AgentConfig
 from rtrl.buffers.batch import Batch
 from rtrl.nn import (
     EnsembleMLP,
-    IdentityNormalizer,
-    PopArt,
     TanhGaussian,
     TanhGaussianPolicy,
-    polyak_,
     target_copy,
 )
 from rtrl.wrappers.layout import ObservationLayout
@@ -147,9 +144,6 @@ class SAC(OffPolicyAgent):
             self.actor = TanhGaussianPolicy(obs_dim, action_dim, hidden).to(self.device)
             self.critic = EnsembleMLP(2, obs_dim + action_dim, hidden, 1).to(self.device)
         self.critic_target = target_copy(self.critic)
-        normalizer = PopArt(config.pop_art_beta) if config.pop_art else IdentityNormalizer()
-        self.popart = normalizer.to(self.device)
-        self.popart_target = target_copy(self.popart)
         params = [*self.actor.parameters(), *self.critic.parameters()]
         self.temperature: EntropyCoefficient | None = None
         if config.auto_entropy:
@@ -173,8 +167,7 @@ class SAC(OffPolicyAgent):
         self.optimizer.zero_grad(set_to_none=True)
         loss.total().backward()
         self.optimizer.step()
-        polyak_(self._critic_target_params, self._critic_params, self.config.tau)
-        self.popart_target.follow_(self.popart, self.config.tau)
+        self._update_targets(self._critic_params, self._critic_target_params)
 
         metrics = {
             "train/loss_critic": loss.critic.detach(),
@@ -246,8 +239,7 @@ class SAC(OffPolicyAgent):
             "critic": self.critic,
             "critic_target": self.critic_target,
         }
-        if self.config.pop_art:
-            modules.update(popart=self.popart, popart_target=self.popart_target)
+        modules.update(self._normalizer_modules())
         if self.temperature is not None:
             modules["temperature"] = self.temperature
         return modules
