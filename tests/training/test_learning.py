@@ -1,0 +1,28 @@
+"""Slow: the demo preset learns Pendulum-v1 (RTAC in real time, SAC turn-based); -m slow."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rtrl.training.metrics import read_metrics
+from tests.cli_runner import run_rtrl
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("agent", "extra"),
+    [("rtac", []), ("sac", ["--no-real-time", "--steps", "8000"])],
+    ids=["rtac-real-time", "sac-turn-based"],
+)
+def test_demo_preset_learns_pendulum(tmp_path: Path, agent: str, extra: list[str]) -> None:
+    run_dir = tmp_path / agent
+    args = ["train", agent, "--preset", "demo", "--out", str(run_dir), *extra]
+    result = run_rtrl(*args, timeout=900)
+    assert result.returncode == 0, result.stderr
+    evals = [r for r in read_metrics(run_dir / "metrics.csv") if r["phase"] == "eval"]
+    first, last = float(evals[0]["return_mean"]), float(evals[-1]["return_mean"])
+    # A random policy scores about -1200 on Pendulum; a swing-up scores above -400.
+    assert first < -800
+    assert last > -400, [r["return_mean"] for r in evals]
