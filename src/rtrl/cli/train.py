@@ -17,13 +17,15 @@ Every config field is a flag; defaults are the paper's (Table "Hyperparameters")
 The run folder (--out, default runs/<agent>-<env>-s<seed>) holds config.json,
 metrics.csv, TensorBoard events, curve.png and checkpoint/. Running the same command
 again resumes from the last checkpoint; a larger --steps extends a finished run.
-presets: """
+
+presets (--preset NAME; explicit flags override):
+"""
 
 
 def add_parser(commands: Any) -> None:
     from rtrl.training.spec import AGENTS
 
-    epilog = EPILOG + "; ".join(f"{p.name}: {p.description}" for p in PRESETS.values())
+    epilog = EPILOG + "\n".join(f"  {p.name:14} {p.description}" for p in PRESETS.values())
     parser = commands.add_parser(
         "train",
         help="train SAC or RTAC (rtrl train rtac --env Pendulum-v1)",
@@ -32,11 +34,12 @@ def add_parser(commands: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     agents = parser.add_subparsers(dest="agent", required=True, metavar="AGENT")
-    for name, (_, config_class) in AGENTS.items():
+    for name, (agent_class, config_class) in AGENTS.items():
+        summary = (agent_class.__doc__ or name).splitlines()[0].replace("``", "")
         sub = agents.add_parser(
             name,
-            help=f"{config_class.__doc__.splitlines()[0] if config_class.__doc__ else name}",
-            description=f"Train {name}. " + (config_class.__doc__ or ""),
+            help=summary,
+            description=f"Train {name}: {summary}",
             epilog=epilog,
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
