@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
-from collections.abc import Callable, Mapping
 from functools import partial
 from typing import Any
 
@@ -23,30 +21,12 @@ import torch
 from gymnasium.spaces import Box
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
-from rtrl.buffers.batch import Batch
+from rtrl.experiments.bench_timing import interleaved, percentiles_us, random_batch
 from rtrl.nn.runtime import keep_freed_memory
 from rtrl.wrappers.layout import ObservationLayout
 
 STATE_DIM, ACTION_DIM = 17, 6
 RT_DIM = STATE_DIM + ACTION_DIM
-
-
-def make_batch(obs_dim: int, batch_size: int, device: torch.device) -> Batch:
-    """Random transitions with about 5% terminals."""
-    g = torch.Generator().manual_seed(0)
-
-    def rand(*shape: int) -> torch.Tensor:
-        return torch.randn(*shape, generator=g).to(device)
-
-    terminated = (torch.rand(batch_size, generator=g) < 0.05).float().to(device)
-    return Batch(
-        obs=rand(batch_size, obs_dim),
-        action=rand(batch_size, ACTION_DIM).clamp(-1, 1),
-        reward=rand(batch_size),
-        next_obs=rand(batch_size, obs_dim),
-        terminated=terminated,
-        truncated=torch.zeros(batch_size, device=device),
-    )
 
 
 def make_agents(device: torch.device) -> dict[str, Any]:
@@ -74,21 +54,6 @@ def make_agents(device: torch.device) -> dict[str, Any]:
     }
 
 
-def interleaved(
-    calls: Mapping[str, Callable[[], Any]], n: int, rounds: int, sync: Callable[[], None]
-) -> dict[str, list[float]]:
-    """Seconds per call of each function: ``rounds`` rounds of ``n // rounds`` calls each."""
-    out: dict[str, list[float]] = {name: [] for name in calls}
-    for _ in range(rounds):
-        for name, fn in calls.items():
-            for _ in range(max(1, n // rounds)):
-                t0 = time.perf_counter()
-                fn()
-                sync()
-                out[name].append(time.perf_counter() - t0)
-    return out
-
-
 def main() -> None:
     """Measure and print the table."""
     parser = argparse.ArgumentParser(description=__doc__)
@@ -107,7 +72,7 @@ def main() -> None:
 
     agents = make_agents(device)
     updates = {
-        name: partial(a.update, make_batch(a.obs_dim, args.batch_size, device))
+        name: partial(a.update, random_batch(a.obs_dim, a.action_dim, args.batch_size, device))
         for name, a in agents.items()
     }
     rng = np.random.default_rng(0)
@@ -119,7 +84,7 @@ def main() -> None:
         fn()
     sync()
     update_s = interleaved(updates, args.updates, args.rounds, sync)
-    act_s = interleaved(acts, args.acts, args.rounds, lambda: None)
+    act_s = interleaved(acts, args.acts, args.rounds)
 
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {device}, "
@@ -128,11 +93,10 @@ def main() -> None:
     print(f"{'agent':26s} {'update ms':>10s} {'act µs':>9s} {'act p99 µs':>11s}")
     # act() is the numpy path on live parameter views (rtrl.agents.common).
     for name in agents:
-        acs = sorted(act_s[name])
-        p99 = acs[min(len(acs) - 1, int(0.99 * len(acs)))]
+        median_us, p99_us = percentiles_us(act_s[name])
         print(
             f"{name:26s} {1e3 * statistics.median(update_s[name]):10.2f} "
-            f"{1e6 * statistics.median(acs):9.1f} {1e6 * p99:11.1f}"
+            f"{median_us:9.1f} {p99_us:11.1f}"
         )
 
 

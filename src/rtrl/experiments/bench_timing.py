@@ -22,12 +22,15 @@ from rtrl.nn import NumpyPolicy
 
 
 def interleaved(
-    calls: Mapping[str, Callable[[], Any]], n: int, rounds: int
+    calls: Mapping[str, Callable[[], Any]],
+    n: int,
+    rounds: int,
+    sync: Callable[[], None] | None = None,
 ) -> dict[str, list[float]]:
     """Seconds per call of each function: ``rounds`` rounds of ``n // rounds`` calls each.
 
     Rounds alternate between the functions, so that a slow phase of a shared machine hits
-    every function alike.
+    every function alike. ``sync`` (e.g. ``torch.cuda.synchronize``) runs inside each timing.
     """
     out: dict[str, list[float]] = {name: [] for name in calls}
     for _ in range(rounds):
@@ -35,6 +38,8 @@ def interleaved(
             for _ in range(max(1, n // rounds)):
                 start = time.perf_counter()
                 fn()
+                if sync is not None:
+                    sync()
                 out[name].append(time.perf_counter() - start)
     return out
 
@@ -47,10 +52,12 @@ def percentiles_us(seconds: list[float]) -> tuple[float, float]:
     return 1e6 * median, 1e6 * p99
 
 
-def random_batch(obs_dim: int, action_dim: int, size: int = 256) -> Batch:
+def random_batch(
+    obs_dim: int, action_dim: int, size: int = 256, device: torch.device | str = "cpu"
+) -> Batch:
     """Synthetic transitions (an update's cost does not depend on the values), 5% terminal."""
     g = torch.Generator().manual_seed(0)
-    return Batch(
+    batch = Batch(
         obs=torch.randn(size, obs_dim, generator=g),
         action=torch.rand(size, action_dim, generator=g) * 2 - 1,
         reward=torch.randn(size, generator=g),
@@ -58,6 +65,7 @@ def random_batch(obs_dim: int, action_dim: int, size: int = 256) -> Batch:
         terminated=(torch.rand(size, generator=g) < 0.05).float(),
         truncated=torch.zeros(size),
     )
+    return Batch(*(t.to(device) for t in batch))  # type: ignore[union-attr]
 
 
 def update_call(model: Any) -> Callable[[], Any]:
