@@ -7,6 +7,6 @@ Layers, top to bottom (each may import only those above it): ``rtrl.wrappers``,
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 __all__ = ["__version__"]

@@ -1,128 +1,191 @@
-"""Resume after a crash reproduces the uninterrupted run exactly (DESIGN.md, issue 4)."""
+"""Resume after a crash or a signal reproduces the uninterrupted run exactly, from a
+checkpoint at any step (docs/design.md, "Checkpoints at any step")."""
 
 from __future__ import annotations
 
-import csv
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
-from tests.cli_runner import TINY, rtrl_command, run_rtrl
+import pytest
 
-STEPS = "1600"
+from rtrl.training.checkpoint import latest_checkpoint, load_state
+from rtrl.training.loop import train
+from rtrl.training.metrics import MetricsLogger
+from tests.cli_runner import rtrl_command, run_rtrl
+from tests.training.runlib import (
+    TINY_FLAGS,
+    checkpoint_steps,
+    metrics_without_time,
+    tensorboard_points,
+    tiny_spec,
+    with_train,
+)
 
-
-def metrics_without_time(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    return [{k: v for k, v in row.items() if not k.startswith("time_")} for row in rows]
-
-
-def tensorboard_points(run_dir: Path) -> list[tuple[str, int, float]]:
-    """Every scalar (tag, step, value) in the run's event files, in file order."""
-    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
-
-    points = []
-    for path in sorted((run_dir / "tensorboard").iterdir()):
-        for event in EventFileLoader(str(path)).Load():
-            for value in event.summary.value:
-                if not value.tag.startswith("time/"):
-                    points.append((value.tag, event.step, value.tensor.float_val[0]))
-    return points
+STEPS = 1600
+EPISODE = 200  # Pendulum-v1's time limit
 
 
-def checkpoint_steps(run_dir: Path) -> list[int]:
-    folder = run_dir / "checkpoint"
-    if not folder.is_dir():
-        return []
-    return [int(p.name.split("-")[1]) for p in folder.glob("step-*") if (p / "state.pt").exists()]
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The uninterrupted tiny SAC run of STEPS steps, trained in this process."""
+    out = tmp_path_factory.mktemp("reference") / "run"
+    assert train(tiny_spec(out, steps=STEPS)).status == "finished"
+    return out
 
 
 def start(run_dir: Path, *extra: str) -> subprocess.Popen[str]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    args = ["train", "sac", *TINY, "--steps", STEPS, "--out", str(run_dir), *extra]
+    args = ["train", "sac", *TINY_FLAGS, "--threads", "1", "--steps", str(STEPS)]
     return subprocess.Popen(
-        rtrl_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        rtrl_command(*args, "--out", str(run_dir), *extra),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
     )
 
 
-def kill_after_checkpoint(process: subprocess.Popen[str], run_dir: Path, step: int) -> None:
-    deadline = time.monotonic() + 120
-    while not any(s >= step for s in checkpoint_steps(run_dir)):
+def rows_after_checkpoint(run_dir: Path) -> bool:
+    """A mid-episode checkpoint past the first updates exists, and a metrics row after it."""
+    steps = checkpoint_steps(run_dir)
+    if not steps or steps[-1] < 300 or steps[-1] % EPISODE == 0:
+        return False
+    rows = metrics_without_time(run_dir / "metrics.csv")
+    return any(int(row["step"]) > steps[-1] for row in rows)
+
+
+def logged_rows(run_dir: Path) -> int:
+    """Rows in the run's metrics.csv so far (0 before it exists)."""
+    path = run_dir / "metrics.csv"
+    return len(metrics_without_time(path)) if path.exists() else 0
+
+
+def wait_for(process: subprocess.Popen[str], condition: Any, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
         assert process.poll() is None, process.communicate()
-        assert time.monotonic() < deadline, "no checkpoint in time"
-        time.sleep(0.005)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.002)
 
 
-def test_sigkill_then_resume_reproduces_metrics(tmp_path: Path) -> None:
-    reference, crashed = tmp_path / "reference", tmp_path / "crashed"
-    full = start(reference)
-    _out, err = full.communicate(timeout=300)
-    assert full.returncode == 0, err
+def assert_same_run(got: Path, expected: Path) -> None:
+    """metrics.csv (but time_*) and the TensorBoard scalars are those of ``expected``."""
+    expected_rows = metrics_without_time(expected / "metrics.csv")
+    assert metrics_without_time(got / "metrics.csv") == expected_rows
+    assert sorted(tensorboard_points(got)) == sorted(tensorboard_points(expected))
 
+
+def test_sigkill_after_a_mid_episode_checkpoint_reproduces_the_run(
+    tmp_path: Path, reference: Path
+) -> None:
+    crashed = tmp_path / "crashed"
     victim = start(crashed)
-    kill_after_checkpoint(victim, crashed, 400)
+    wait_for(victim, lambda: rows_after_checkpoint(crashed))
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
     assert victim.returncode == -signal.SIGKILL
-    killed_at = max(checkpoint_steps(crashed))
-    assert 400 <= killed_at < int(STEPS), "the kill must land mid-training"
-    assert (crashed / "metrics.csv").exists()
+    killed_at = checkpoint_steps(crashed)[-1]
+    assert killed_at % EPISODE != 0  # mid-episode
+    assert killed_at < STEPS
+    assert rows_after_checkpoint(crashed)  # resume has rows to drop
 
-    resumed = run_rtrl("train", "sac", *TINY, "--steps", STEPS, "--out", str(crashed))
+    resumed = run_rtrl("train", "sac", *TINY_FLAGS, "--steps", str(STEPS), "--out", str(crashed))
     assert resumed.returncode == 0, resumed.stderr
-    expected = metrics_without_time(reference / "metrics.csv")
-    got = metrics_without_time(crashed / "metrics.csv")
-    assert [r["step"] for r in got] == [r["step"] for r in expected]
-    assert got == expected
-    # TensorBoard: the events after the checkpoint were dropped, none is duplicated.
-    assert sorted(tensorboard_points(crashed)) == sorted(tensorboard_points(reference))
+    assert_same_run(crashed, reference)
     # Updates happened before and after the kill, so the test exercises the agent state.
-    trained = [r for r in expected if r["phase"] == "train" and r["loss_critic"]]
+    trained = [r for r in metrics_without_time(reference / "metrics.csv") if r["loss_critic"]]
     assert int(trained[0]["step"]) < killed_at < int(trained[-1]["step"])
 
 
-def test_sigterm_finishes_episode_checkpoints_and_resumes(tmp_path: Path) -> None:
+def test_sigterm_checkpoints_mid_episode_and_resumes_exactly(
+    tmp_path: Path, reference: Path
+) -> None:
     run_dir = tmp_path / "run"
-    process = start(run_dir)
-    deadline = time.monotonic() + 120
-    while not (run_dir / "metrics.csv").exists() or not checkpoint_steps(run_dir):
-        assert process.poll() is None
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
+    # No periodic checkpoint during the run: only the signal can make one.
+    process = start(run_dir, "--checkpoint-every", "100000")
+    wait_for(process, lambda: logged_rows(run_dir) >= 3)
     process.send_signal(signal.SIGTERM)
     out, err = process.communicate(timeout=120)
     assert process.returncode == 130, err
     assert "resume" in out
-    stopped = max(checkpoint_steps(run_dir))
-    assert stopped % 200 == 0  # Pendulum episodes are 200 steps: an episode boundary
-    assert stopped < int(STEPS)
-    again = run_rtrl("train", "sac", *TINY, "--steps", STEPS, "--out", str(run_dir))
+    [stopped] = checkpoint_steps(run_dir)
+    assert 210 <= stopped < STEPS
+    again = run_rtrl("train", "sac", *TINY_FLAGS, "--steps", str(STEPS), "--out", str(run_dir))
     assert again.returncode == 0, again.stderr
     assert (run_dir / "finished.json").exists()
+    assert_same_run(run_dir, reference)
 
 
-def test_finished_run_says_so_and_larger_steps_extends(tmp_path: Path) -> None:
+class Crash(Exception):
+    """Stands in for a SIGKILL inside the process."""
+
+
+def crash_after_row(monkeypatch: pytest.MonkeyPatch, step: int, phase: str) -> None:
+    """Make the run die right after it wrote (and flushed) the ``phase`` row at ``step``."""
+    log = MetricsLogger.log
+
+    def log_then_crash(self: MetricsLogger, row: dict[str, Any]) -> None:
+        log(self, row)
+        if row["step"] == step and row["phase"] == phase:
+            self._writer.flush()  # the events after the checkpoint are on disk too
+            raise Crash
+
+    monkeypatch.setattr(MetricsLogger, "log", log_then_crash)
+
+
+@pytest.mark.parametrize(
+    ("agent", "train_changes"),
+    [
+        # The checkpoint at 340 falls inside the uniform warm-up (updates start at 500).
+        ("sac", {"warmup": "uniform", "start_training": 500}),
+        ("rtac", {}),
+    ],
+)
+def test_rows_and_events_after_the_checkpoint_are_dropped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, agent: str, train_changes: dict[str, Any]
+) -> None:
+    expected = tiny_spec(tmp_path / "expected", agent, **train_changes)
+    train(expected)
+    spec = with_train(expected, out=str(tmp_path / "crashed"))
+    with monkeypatch.context() as patch:
+        crash_after_row(patch, 400, "eval")  # the checkpoint before it is at 340
+        with pytest.raises(Crash):
+            train(spec)
+    assert checkpoint_steps(spec.run_dir) == [340]
+    rows = metrics_without_time(spec.run_dir / "metrics.csv")
+    assert [(r["step"], r["phase"]) for r in rows][-2:] == [("350", "train"), ("400", "eval")]
+    assert max(step for _, step, _ in tensorboard_points(spec.run_dir)) > 340
+    assert train(spec).status == "finished"
+    assert_same_run(spec.run_dir, expected.run_dir)
+
+
+def test_extending_a_run_that_ended_mid_episode_continues_its_episode(tmp_path: Path) -> None:
+    short = tiny_spec(tmp_path / "run", steps=500)  # 500: mid-episode
+    first = train(short)
+    assert (first.status, checkpoint_steps(short.run_dir)[-1]) == ("finished", 500)
+    assert train(short).status == "already finished"
+    extended = with_train(short, steps=900)
+    assert train(extended).status == "finished"
+    uninterrupted = tiny_spec(tmp_path / "uninterrupted", steps=900)
+    train(uninterrupted)
+    got = metrics_without_time(extended.run_dir / "metrics.csv")
+    want = metrics_without_time(uninterrupted.run_dir / "metrics.csv")
+    # Training is the same step for step; the extension only adds the evaluation at 500.
+    assert [r for r in got if r["phase"] == "train"] == [r for r in want if r["phase"] == "train"]
+    assert [r["step"] for r in got if r["phase"] == "eval"] == ["400", "500", "800", "900"]
+
+
+def test_changed_config_is_refused_unless_forced_and_then_runs_as_configured(
+    tmp_path: Path,
+) -> None:
     run_dir = tmp_path / "run"
-    args = ["train", "sac", *TINY, "--out", str(run_dir)]
-    first = run_rtrl(*args, "--steps", "400")
-    assert first.returncode == 0, first.stderr
-    again = run_rtrl(*args, "--steps", "400")
-    assert again.returncode == 0
-    assert "already finished" in again.stdout
-    longer = run_rtrl(*args, "--steps", "800")
-    assert longer.returncode == 0, longer.stderr
-    steps = [int(r["step"]) for r in metrics_without_time(run_dir / "metrics.csv")]
-    assert max(steps) == 800
-    assert len(steps) == len(set(zip(steps, range(len(steps)), strict=True)))
-
-
-def test_changed_config_is_refused_unless_forced(tmp_path: Path) -> None:
-    run_dir = tmp_path / "run"
-    args = ["train", "sac", *TINY, "--out", str(run_dir), "--steps", "200"]
+    args = ["train", "sac", *TINY_FLAGS, "--out", str(run_dir), "--steps", "200"]
     assert run_rtrl(*args).returncode == 0
     changed = run_rtrl(*args, "--lr", "0.001", "--steps", "400")
     assert changed.returncode == 2
@@ -131,17 +194,19 @@ def test_changed_config_is_refused_unless_forced(tmp_path: Path) -> None:
     assert "Traceback" not in changed.stderr
     forced = run_rtrl(*args, "--lr", "0.001", "--steps", "400", "--force")
     assert forced.returncode == 0, forced.stderr
+    # What config.json says is what ran: the optimiser continued at the new rate.
+    assert json.loads((run_dir / "config.json").read_text())["agent_config"]["lr"] == 0.001
+    checkpoint = latest_checkpoint(run_dir / "checkpoint")
+    assert checkpoint is not None
+    groups = load_state(checkpoint)["agent"]["optimizer"]["param_groups"]
+    assert [group["lr"] for group in groups] == [0.001] * len(groups)
 
 
 def test_lock_stops_a_second_process(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     process = start(run_dir)
-    deadline = time.monotonic() + 60
-    while not (run_dir / "config.json").exists():
-        assert process.poll() is None
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
-    second = run_rtrl("train", "sac", *TINY, "--steps", STEPS, "--out", str(run_dir))
+    wait_for(process, (run_dir / "config.json").exists, timeout=60)
+    second = run_rtrl("train", "sac", *TINY_FLAGS, "--steps", str(STEPS), "--out", str(run_dir))
     process.kill()
     process.wait()
     assert second.returncode == 2
@@ -154,17 +219,18 @@ def test_python_dash_m_is_the_cli() -> None:
     assert "train" in done.stdout
 
 
-def test_fields_added_since_the_run_compare_at_their_defaults(tmp_path: Path) -> None:
-    import json
+def test_fields_added_since_the_run_compare_at_their_defaults(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rtrl.cli import main
 
     run_dir = tmp_path / "run"
-    args = ["train", "sac", *TINY, "--out", str(run_dir)]
-    assert run_rtrl(*args, "--steps", "200").returncode == 0
+    args = ["train", "sac", *TINY_FLAGS, "--threads", "1", "--out", str(run_dir)]
+    assert main([*args, "--steps", "200"]) == 0
     config = json.loads((run_dir / "config.json").read_text())
     del config["agent_config"]["bf16"]  # as written by an rtrl without that field
     (run_dir / "config.json").write_text(json.dumps(config))
-    resumed = run_rtrl(*args, "--steps", "400")
-    assert resumed.returncode == 0, resumed.stderr
-    refused = run_rtrl(*args, "--steps", "600", "--bf16")
-    assert refused.returncode == 2
-    assert "bf16" in refused.stderr
+    assert main([*args, "--steps", "400"]) == 0
+    capsys.readouterr()
+    assert main([*args, "--steps", "600", "--bf16"]) == 2
+    assert "bf16" in capsys.readouterr().err

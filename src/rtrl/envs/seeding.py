@@ -14,8 +14,11 @@ stream         index                    seeds
 ``"buffer"``   —                        replay sampling
 ============== ======================== ==============================================
 
-Because the training env is re-seeded at every episode from its episode number, a
-checkpoint taken at an episode boundary determines the whole future of a run.
+Because the training env is re-seeded at every episode from its episode number, the run
+seed, the episode number and the actions applied since the episode's reset determine the
+env's state at every step: a checkpoint records them (with every generator's state) and
+determines the whole future of a run, whichever step it was taken at. Resuming restores the
+env by replaying the episode's actions (``rtrl.training.episode``).
 """
 
 from __future__ import annotations

@@ -55,7 +55,8 @@ class TrainConfig:
     """Write a train row to metrics.csv every this many env steps."""
 
     checkpoint_every: int = 10_000
-    """Checkpoint at the first episode boundary after this many env steps since the last."""
+    """Checkpoint at every multiple of this many env steps (and always at the end of the
+    run); an env that cannot replay its episodes moves each one to the next episode end."""
 
     out: str | None = None
     """Run folder; default runs/<agent>-<env>-s<seed> (the same command resumes)."""

@@ -1,12 +1,23 @@
 """The off-policy training loop: collect, update, log, evaluate, checkpoint, resume.
 
-Per env step, in this order: choose an action (warm-up policy before ``start_training``),
+Per env step, in this order: choose an action (the warm-up policy before ``start_training``),
 step the env, store the transition (the real final observation at a truncation), update
 ``updates_per_step`` times once ``start_training`` transitions are stored, write a train row
-every ``log_every`` steps, evaluate every ``eval_every`` steps and at the end, and at an
-episode boundary checkpoint when due (or when SIGINT/SIGTERM asked to stop). Because every
-seed derives from the run seed and checkpoints sit at episode boundaries, a resumed run
-reproduces the uninterrupted one exactly (on the CPU, same thread count).
+every ``log_every`` steps, evaluate every ``eval_every`` steps and at the end; when the
+episode ended, record it and reset the env with the next episode's seed; then checkpoint
+when due: at every multiple of ``checkpoint_every``, at ``steps``, and at once when
+SIGINT/SIGTERM asked to stop (the run then exits after at most one env step, its updates
+and an evaluation due at that step).
+
+Checkpoints at any step (docs/design.md): a checkpoint holds the episode in progress (its
+reset seed, the actions applied since, return, length, observation; :mod:`.episode`).
+Resuming replays those actions in the fresh env and checks that the replayed observation
+and return equal the stored ones. Before a mid-episode checkpoint is written, the same
+replay is checked in a fresh env; an env that fails it is not replayable: one warning names
+it, and from then on periodic and signal checkpoints wait for the end of the episode. The
+checkpoint at ``steps`` is written anyway (the final agent is always kept); extending such
+a run continues from a new episode. Because every seed derives from the run seed, a resumed
+run reproduces the uninterrupted one exactly (on the CPU, same thread count).
 """
 
 from __future__ import annotations
@@ -15,7 +26,8 @@ import contextlib
 import json
 import signal
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass
 from types import FrameType
 from typing import Any
 
@@ -34,12 +46,14 @@ from rtrl.training.checkpoint import (
     save_checkpoint,
 )
 from rtrl.training.config import NON_ALGORITHMIC
+from rtrl.training.episode import Episode
 from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences, write_json_atomic
 from rtrl.training.spec import AGENTS, RunSpec
+from rtrl.training.state import LoopState
 
 #: Losses are checked for NaN/inf at least this often (in updates) and before checkpoints.
 NAN_CHECK_EVERY = 250
@@ -49,48 +63,8 @@ class TrainingDiverged(RuntimeError):
     """Non-finite observations or losses; the last good checkpoint is kept."""
 
 
-@dataclass
-class LoopState:
-    """Counters and windows of the loop; saved in every checkpoint."""
-
-    step: int = 0
-    episode: int = 0
-    evaluation: int = 0
-    last_checkpoint: int = 0
-    checked_step: int = 0
-    elapsed: float = 0.0
-    window: EpisodeStats = field(default_factory=lambda: EpisodeStats([], []))
-    metric_sums: dict[str, torch.Tensor] = field(default_factory=dict)
-    metric_count: int = 0
-    unchecked_updates: int = 0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "step": self.step,
-            "episode": self.episode,
-            "evaluation": self.evaluation,
-            "last_checkpoint": self.last_checkpoint,
-            "checked_step": self.checked_step,
-            "elapsed": self.elapsed,
-            "window_returns": list(self.window.returns),
-            "window_lengths": list(self.window.lengths),
-            "metric_sums": {k: v.cpu() for k, v in self.metric_sums.items()},
-            "metric_count": self.metric_count,
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], device: torch.device) -> LoopState:
-        return cls(
-            step=data["step"],
-            episode=data["episode"],
-            evaluation=data["evaluation"],
-            last_checkpoint=data["last_checkpoint"],
-            checked_step=data["checked_step"],
-            elapsed=data["elapsed"],
-            window=EpisodeStats(list(data["window_returns"]), list(data["window_lengths"])),
-            metric_sums={k: v.to(device) for k, v in data["metric_sums"].items()},
-            metric_count=data["metric_count"],
-        )
+class ReplayWarning(UserWarning):
+    """The env did not reproduce an episode from its seed and actions (see module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -201,11 +175,38 @@ class Trainer:
         try:
             self.agent.load_state_dict(state["agent"])
             self.buffer.load(checkpoint / BUFFER_FILE)
+            self.state = LoopState.from_dict(state["loop"], self.agent.device)
         except (ValueError, KeyError, FileNotFoundError) as error:
             raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
         self.warmup_rng.bit_generator.state = state["warmup_rng"]
-        self.state = LoopState.from_dict(state["loop"], self.agent.device)
         self.logger.open(state["files"])
+        self._resume_episode()
+
+    def _resume_episode(self) -> None:
+        """Bring the train env to the checkpoint's episode in progress, by replay."""
+        state, current = self.state, self.state.current
+        if current is None:  # a format-1 checkpoint: taken between two episodes
+            state.current = Episode.start(self.env, self._episode_seed())
+            return
+        if state.replayable:
+            check = current.replay(self.env)
+            if check.matches:
+                return
+            reason = f"replaying its episode in progress did not reproduce {check.reason}"
+        else:
+            reason = "it was taken mid-episode in an env that is not replayable"
+        warnings.warn(
+            f"{self.spec.env.id}: resuming from the checkpoint at step {state.step}, but "
+            f"{reason}; the run continues from a new episode and will differ from an "
+            "uninterrupted one",
+            ReplayWarning,
+            stacklevel=2,
+        )
+        state.episode += 1
+        state.current = Episode.start(self.env, self._episode_seed())
+
+    def _episode_seed(self) -> int:
+        return derive_seed(self.config.seed, "train", self.state.episode)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if self._stop_signal is not None:  # a second signal stops at once
@@ -214,44 +215,76 @@ class Trainer:
 
     def _loop(self, progress: Progress) -> str:
         state, config = self.state, self.config
-        obs, _ = self.env.reset(seed=derive_seed(config.seed, "train", state.episode))
-        ep_return, ep_length = 0.0, 0
+        if state.current is None:
+            state.current = Episode.start(self.env, self._episode_seed())
         self._window_clock = (time.perf_counter(), state.step)
         while state.step < config.steps:
-            action = self._act(obs)
-            next_obs, reward, terminated, truncated, _ = self.env.step(action)
-            if not np.all(np.isfinite(next_obs)):
-                raise TrainingDiverged(f"non-finite observation at env step {state.step + 1}")
-            self.buffer.add(obs, action, float(reward), next_obs, terminated, truncated)
-            state.step += 1
-            ep_return, ep_length = ep_return + float(reward), ep_length + 1
-            if state.step >= config.start_training:
-                self._update()
-            if state.step % config.log_every == 0:
-                self._log_train()
-            if state.step % config.eval_every == 0 or state.step == config.steps:
-                self._evaluate(progress)
-            progress.update(state.step)
-            if not (terminated or truncated):
-                obs = next_obs
-                continue
-            if self._end_episode(ep_return, ep_length):
-                return "interrupted"
-            obs, _ = self.env.reset(seed=derive_seed(config.seed, "train", state.episode))
-            ep_return, ep_length = 0.0, 0
+            self._step(progress)
+            if self._checkpoint_due():
+                self._checkpoint()
+                if self._stop_signal is not None and state.step < config.steps:
+                    return "interrupted"
         return "finished"
 
-    def _end_episode(self, ep_return: float, ep_length: int) -> bool:
-        """Record the episode and checkpoint when due; True when a signal asked to stop."""
-        state = self.state
-        state.window.returns.append(ep_return)
-        state.window.lengths.append(ep_length)
-        state.episode += 1
-        at_end = state.step == self.config.steps
-        due = state.step - state.last_checkpoint >= self.config.checkpoint_every
-        if due or at_end or self._stop_signal is not None:
-            self._checkpoint()
-        return self._stop_signal is not None and not at_end
+    def _step(self, progress: Progress) -> None:
+        """One env step and everything due at it (see the module docstring)."""
+        state, config, episode = self.state, self.config, self.state.current
+        assert episode is not None
+        obs = episode.observation
+        action = self._act(obs)
+        next_obs, reward, terminated, truncated, _ = self.env.step(action)
+        if not np.all(np.isfinite(next_obs)):
+            raise TrainingDiverged(f"non-finite observation at env step {state.step + 1}")
+        self.buffer.add(obs, action, float(reward), next_obs, terminated, truncated)
+        episode.record(action, float(reward), next_obs)
+        state.step += 1
+        if state.step >= config.start_training:
+            self._update()
+        if state.step % config.log_every == 0:
+            self._log_train()
+        if state.step % config.eval_every == 0 or state.step == config.steps:
+            self._evaluate(progress)
+        progress.update(state.step)
+        if terminated or truncated:
+            state.window.returns.append(episode.ret)
+            state.window.lengths.append(episode.length)
+            state.episode += 1
+            state.current = Episode.start(self.env, self._episode_seed())
+
+    def _checkpoint_due(self) -> bool:
+        """At ``steps``; at a multiple of ``checkpoint_every`` or on a signal, where the
+        episode in progress replays (else at the next episode boundary)."""
+        state, config = self.state, self.config
+        if state.step == config.steps:
+            return True  # the final agent is always kept
+        every = config.checkpoint_every
+        periodic = state.step // every > state.last_checkpoint // every
+        if not (periodic or self._stop_signal is not None):
+            return False
+        assert state.current is not None
+        return state.current.length == 0 or self._replay_holds()
+
+    def _replay_holds(self) -> bool:
+        """Whether the episode in progress replays exactly in a fresh env (warns once if not)."""
+        if not self.state.replayable:
+            return False
+        assert self.state.current is not None
+        env = make_env(self.spec.env)
+        try:
+            check = self.state.current.replay(env)
+        finally:
+            env.close()
+        if not check.matches:
+            self.state.replayable = False
+            warnings.warn(
+                f"{self.spec.env.id} is not replayable: a fresh env reset with the episode's "
+                f"seed and given its actions did not reproduce {check.reason}; checkpoints "
+                "now wait for the end of an episode (and the one at --steps resumes into a "
+                "new episode)",
+                ReplayWarning,
+                stacklevel=2,
+            )
+        return check.matches
 
     def _act(self, obs: Any) -> np.ndarray:
         if self.state.step < self.config.start_training and self.config.warmup == "uniform":
@@ -318,7 +351,7 @@ class Trainer:
     def _checkpoint(self) -> None:
         self._check_losses()  # never save a diverged state as "good"
         state = self.state
-        state.last_checkpoint = state.step
+        state.last_checkpoint = state.step  # saved with it: the next one is due from here
         payload = {
             "loop": state.to_dict(),
             "agent": self.agent.state_dict(),

@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from rtrl.training.run_dir import fsync_path
+
 BASE_COLUMNS = ("step", "phase", "return_mean", "return_std", "episodes", "length_mean")
 TIME_COLUMNS = ("time_elapsed_s", "time_steps_per_s")
 
@@ -80,12 +82,18 @@ class MetricsLogger:
             self._writer.add_scalar(tag, float(value), step)
 
     def sizes(self) -> dict[str, int]:
-        """Flush everything and return the byte size of each file (stored in checkpoints)."""
+        """Flush and fsync every file; their byte sizes (stored in checkpoints).
+
+        The fsync makes sure that after a power loss the files are at least as long as a
+        checkpoint says, so resuming never misses rows it did not write again.
+        """
         self._writer.flush()
-        sizes = {"metrics.csv": self.csv_path.stat().st_size}
+        files = {"metrics.csv": self.csv_path}
         for path in self.tensorboard_dir.iterdir():
-            sizes[f"tensorboard/{path.name}"] = path.stat().st_size
-        return sizes
+            files[f"tensorboard/{path.name}"] = path
+        for path in files.values():
+            fsync_path(path)
+        return {name: path.stat().st_size for name, path in files.items()}
 
     def close(self) -> None:
         if self._writer is not None:

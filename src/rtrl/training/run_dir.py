@@ -1,6 +1,6 @@
 """The run folder: its paths, the lock that keeps one process per folder, and config.json.
 
-Layout (DESIGN.md "Configuration, runs and files")::
+Layout (docs/design.md, "Runs and files")::
 
     runs/<agent>-<env>-s<seed>/
         config.json        fully resolved configs (compared on resume)
@@ -8,7 +8,7 @@ Layout (DESIGN.md "Configuration, runs and files")::
         metrics.csv        one row per logging event (schema: rtrl.training.metrics)
         tensorboard/       TensorBoard event files
         curve.png          learning curve, refreshed at each evaluation and at the end
-        checkpoint/        the latest episode-boundary checkpoint (rtrl.training.checkpoint)
+        checkpoint/        the latest checkpoint, at any step (rtrl.training.checkpoint)
         finished.json      present once the run reached its step count
 """
 
@@ -106,10 +106,26 @@ class RunDir:
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` through a temporary file and one rename."""
+    """Write JSON to ``path`` durably: a temporary file, fsync, one rename, fsync the folder.
+
+    After a crash or a power loss ``path`` holds either the old or the new contents, whole.
+    """
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    with open(tmp, "w") as handle:
+        handle.write(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        handle.flush()
+        os.fsync(handle.fileno())
     os.replace(tmp, path)
+    fsync_path(path.parent)
+
+
+def fsync_path(path: Path) -> None:
+    """Flush a file's contents, or a folder's entries, to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def config_differences(
