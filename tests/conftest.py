@@ -12,7 +12,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
+
+# In-process training runs (tests/cli_runner.run_rtrl) share this process: one torch thread,
+# so that two spinning OpenMP threads never fight over the two cores with other processes.
+torch.set_num_threads(1)
 
 Sampler = Callable[[np.ndarray, np.random.Generator], int]
 

@@ -1,4 +1,5 @@
-"""Helpers for the agent tests: tiny spaces, an RTMDP layout, random batches, Pop-Art setup."""
+"""Helpers for the agent tests: tiny spaces, an RTMDP layout, random batches, Pop-Art setup,
+and the reference configs of the hand-computed tests."""
 
 from __future__ import annotations
 
@@ -6,12 +7,38 @@ import numpy as np
 import torch
 from gymnasium.spaces import Box
 
+from rtrl.agents import RTACConfig, SACConfig
 from rtrl.buffers.batch import Batch
 from rtrl.wrappers.layout import ObservationLayout
 
 STATE_DIM, ACTION_DIM = 3, 2
 OBS_DIM = STATE_DIM + ACTION_DIM
 HIDDEN = (6, 5)
+
+REFERENCE = {
+    "batch_size": 7,
+    "hidden_sizes": (8, 6),
+    "lr": 1e-3,
+    "gamma": 0.9,
+    "tau": 0.3,
+    "reward_scale": 2.5,
+    "entropy_scale": 0.7,
+    "pop_art_beta": 0.05,
+}
+"""Every numeric hyperparameter away from its default, so that a reference test that reads
+them from the config catches an agent that ignores one (or hard-codes the default)."""
+SWITCHES = frozenset({"pop_art", "bf16", "auto_entropy", "separate"})
+"""Config fields that choose a variant; the tests parametrise them instead."""
+
+
+def sac_config(**overrides: object) -> SACConfig:
+    """:data:`REFERENCE` SAC hyperparameters (``target_entropy`` moved too)."""
+    return SACConfig(**{**REFERENCE, "target_entropy": -1.5, **overrides})  # type: ignore[arg-type]
+
+
+def rtac_config(**overrides: object) -> RTACConfig:
+    """:data:`REFERENCE` RTAC hyperparameters (``beta`` moved too)."""
+    return RTACConfig(**{**REFERENCE, "beta": 0.35, **overrides})  # type: ignore[arg-type]
 
 
 def rtmdp_layout(state_dim: int = STATE_DIM, action_dim: int = ACTION_DIM) -> ObservationLayout:
@@ -65,3 +92,9 @@ def perturb_(module: torch.nn.Module, seed: int = 123, scale: float = 0.2) -> No
 def grad_norm(t: torch.Tensor | None) -> float:
     """Sum of absolute gradient entries (0 for ``None``)."""
     return 0.0 if t is None else float(t.abs().sum())
+
+
+def outside_noise(shape: torch.Size, count: int, seed: int = 5) -> list[torch.Tensor]:
+    """``count`` standard-normal tensors from a generator of their own (not an agent's)."""
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(shape, generator=g) for _ in range(count)]

@@ -63,10 +63,14 @@ def squashed_sample(mean: Array, log_std: Array, noise: Array) -> tuple[Array, A
     return np.tanh(u), (log_normal - log_det).sum(-1)
 
 
+START_RESCALE = 8
+"""Pop-Art statistics updates before the output-preserving rescale begins (DESIGN.md)."""
+
+
 def popart_step(
-    mean: float, mean_square: float, updates: int, y: Array, beta: float = 3e-4
+    mean: float, mean_square: float, updates: int, y: Array, beta: float
 ) -> tuple[float, float, float]:
-    """New ``(μ, ν, σ)`` after one Pop-Art update with targets ``y``."""
+    """New ``(μ, ν, σ)`` after update number ``updates`` with targets ``y``, step floor ``beta``."""
     step = max(1.0 / (updates + 1), beta)
     mean = (1 - step) * mean + step * y.mean()
     mean_square = (1 - step) * mean_square + step * (y**2).mean()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 from collections.abc import Callable
@@ -20,10 +21,13 @@ from tests.agents.agent_testlib import (
     ACTION_DIM,
     HIDDEN,
     OBS_DIM,
+    SWITCHES,
     action_space,
     make_batch,
     obs_space,
+    rtac_config,
     rtmdp_layout,
+    sac_config,
 )
 
 Factory = Callable[..., OffPolicyAgent]
@@ -78,6 +82,14 @@ def test_config_defaults_are_the_papers(config_class: type) -> None:
     with pytest.raises(ValueError, match=r"gamma=1\.5.*tau=0"):
         config_class(gamma=1.5, tau=0.0)
     assert config_class(hidden_sizes=[8, 8]).hidden_sizes == (8, 8)
+
+
+def test_reference_configs_move_every_hyperparameter() -> None:
+    """The hand-computed tests' configs leave no hyperparameter at its default."""
+    for config in (sac_config(), rtac_config()):
+        default = type(config)()
+        fields = [f.name for f in dataclasses.fields(config) if f.name not in SWITCHES]
+        assert [f for f in fields if getattr(config, f) == getattr(default, f)] == []
 
 
 def test_rtac_config_fields() -> None:
@@ -141,6 +153,53 @@ def test_state_dict_round_trip_reproduces_everything(make: Factory) -> None:
     assert {k: v.item() for k, v in m1.items()} == {k: v.item() for k, v in m2.items()}
     assert state["config"]["hidden_sizes"] == list(HIDDEN)
     assert state["layout"] == rtmdp_layout().to_dict()
+
+
+def _hyperparameters(agent: OffPolicyAgent) -> list[dict[str, Any]]:
+    return [{k: v for k, v in g.items() if k != "params"} for g in agent.optimizer.param_groups]
+
+
+def _parameters(agent: OffPolicyAgent) -> dict[str, Any]:
+    return {k: m.state_dict() for k, m in agent._state_modules().items()}
+
+
+@FACTORIES
+def test_load_keeps_this_agents_learning_rate(make: Factory) -> None:
+    """A resume with a changed ``lr`` (``--force --lr``) trains with the new one."""
+    trained = make(seed=1, lr=3e-4)
+    for i in range(3):
+        trained.update(make_batch(seed=i))
+    state = _roundtrip(trained.state_dict())
+    resumed = make(seed=2, lr=1e-3)
+    resumed.load_state_dict(state)
+    assert [g["lr"] for g in resumed.optimizer.param_groups] == [1e-3]
+    assert _hyperparameters(resumed) == _hyperparameters(make(lr=1e-3))
+    # The same checkpoint with lr 1e-3 written into it: Adam at 1e-3 from the same state.
+    relabelled = copy.deepcopy(state)
+    for group in relabelled["optimizer"]["param_groups"]:
+        group["lr"] = 1e-3
+    reference, at_old_lr = make(seed=3, lr=1e-3), make(seed=3, lr=3e-4)
+    reference.load_state_dict(relabelled)
+    at_old_lr.load_state_dict(state)
+    batch = make_batch(seed=9)
+    for agent in (resumed, reference, at_old_lr):
+        agent.update(batch)
+    torch.testing.assert_close(_parameters(resumed), _parameters(reference), rtol=0, atol=0)
+    with pytest.raises(AssertionError):  # the learning rate matters for this step
+        torch.testing.assert_close(_parameters(resumed), _parameters(at_old_lr))
+
+
+def test_load_keeps_this_agents_adam_settings() -> None:
+    """Adam's constants and fused/foreach choice are this agent's, not the checkpoint's."""
+    trained = sac(seed=1)
+    trained.update(make_batch())
+    state = copy.deepcopy(trained.state_dict())
+    for group in state["optimizer"]["param_groups"]:  # as another version or device saved it
+        group.update(betas=(0.5, 0.6), eps=0.1, fused=None, foreach=True)
+    resumed = sac(seed=2)
+    resumed.load_state_dict(state)
+    assert _hyperparameters(resumed) == _hyperparameters(sac())
+    resumed.update(make_batch(seed=1))  # the fused step accepts the loaded step counts
 
 
 @FACTORIES

@@ -1,4 +1,8 @@
-"""The optimised updates equal plain ones (``plain_reference``) over 100 updates."""
+"""The optimised updates equal plain ones (``plain_reference``) over 100 updates.
+
+Both read their hyperparameters from the agent's config, which moves every one of them
+away from its default (``agent_testlib.REFERENCE``), so an agent that ignores one differs.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +14,14 @@ from torch import nn
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.buffers.batch import Batch
-from tests.agents.agent_testlib import action_space, make_batch, obs_space, rtmdp_layout
+from tests.agents.agent_testlib import (
+    action_space,
+    make_batch,
+    obs_space,
+    rtac_config,
+    rtmdp_layout,
+    sac_config,
+)
 from tests.agents.plain_reference import PlainRTAC, PlainSAC, member
 
 UPDATES = 100
@@ -45,7 +56,8 @@ def assert_same_network(ensemble: nn.Module, plain: list[nn.Sequential], last: b
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 def test_sac_update_equals_plain_sac(dtype: torch.dtype) -> None:
-    agent = SAC(SACConfig(hidden_sizes=HIDDEN), obs_space(), action_space(), rtmdp_layout(), seed=3)
+    config = sac_config(hidden_sizes=HIDDEN)
+    agent = SAC(config, obs_space(), action_space(), rtmdp_layout(), seed=3)
     to_dtype(agent, dtype)
     plain = PlainSAC(agent)
     for i in range(UPDATES):
@@ -58,12 +70,13 @@ def test_sac_update_equals_plain_sac(dtype: torch.dtype) -> None:
     assert_same_network(agent.critic_target, plain.q_target, False)
     assert agent.popart.mean.item() == pytest.approx(plain.stats.mu, rel=1e-5)
     assert agent.popart.std.item() == pytest.approx(plain.stats.sigma, rel=1e-5)
+    assert agent.popart_target.mean.item() == pytest.approx(plain.stats_target.mu, rel=1e-5)
     assert agent.popart_target.std.item() == pytest.approx(plain.stats_target.sigma, rel=1e-5)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 def test_rtac_update_equals_plain_rtac(dtype: torch.dtype) -> None:
-    config = RTACConfig(hidden_sizes=HIDDEN)
+    config = rtac_config(hidden_sizes=HIDDEN)
     agent = RTAC(config, obs_space(), action_space(), rtmdp_layout(), seed=3)
     to_dtype(agent, dtype)
     plain = PlainRTAC(agent)
@@ -75,6 +88,7 @@ def test_rtac_update_equals_plain_rtac(dtype: torch.dtype) -> None:
     assert_same_network(model.trunk, [net["trunk"] for net in plain.nets], True)
     assert_same_network(model.value_head, [net["value"] for net in plain.nets], False)
     assert_same_network(target.trunk, [net["trunk"] for net in plain.targets], True)
+    assert_same_network(target.value_head, [net["value"] for net in plain.targets], False)
     for i, net in enumerate(plain.nets):
         for p, q in zip(
             model.policy_heads[i].parameters(), net["policy"].parameters(), strict=True
@@ -82,13 +96,16 @@ def test_rtac_update_equals_plain_rtac(dtype: torch.dtype) -> None:
             assert_close(p, q)
     assert agent.popart.mean.item() == pytest.approx(plain.stats.mu, rel=1e-5)
     assert agent.popart.std.item() == pytest.approx(plain.stats.sigma, rel=1e-5)
+    assert agent.popart_target.mean.item() == pytest.approx(plain.stats_target.mu, rel=1e-5)
+    assert agent.popart_target.std.item() == pytest.approx(plain.stats_target.sigma, rel=1e-5)
 
 
 def test_the_reference_is_not_vacuous() -> None:
     """A plain update with another discount factor is told apart by the same checks."""
-    agent = SAC(SACConfig(hidden_sizes=HIDDEN), obs_space(), action_space(), rtmdp_layout(), seed=3)
+    config = sac_config(hidden_sizes=HIDDEN)
+    agent = SAC(config, obs_space(), action_space(), rtmdp_layout(), seed=3)
     plain = PlainSAC(agent)
-    plain.cfg = dataclasses.replace(plain.cfg, gamma=0.98)
+    plain.cfg = dataclasses.replace(plain.cfg, gamma=0.95)
     for i in range(5):
         batch = batch_in(torch.float32, i)
         agent.update(batch)

@@ -1,4 +1,8 @@
-"""RTAC: hand-computed losses (Pop-Art order), gradient routing, layout checks, targets."""
+"""RTAC: hand-computed losses (Pop-Art order), gradient routing, layout checks, targets.
+
+The hand-computed tests read every hyperparameter from the agent's config, which moves all
+of them away from their defaults (``agent_testlib.REFERENCE``).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import pytest
 import torch
 
 from rtrl.agents import RTAC, RTACConfig
+from rtrl.agents.rtac import RTACLoss
 from rtrl.agents.rtac_networks import MergedActorCritic, SeparateActorCritic
 from rtrl.buffers.batch import Batch
 from rtrl.wrappers.layout import ObservationLayout
@@ -18,15 +23,24 @@ from tests.agents.agent_testlib import (
     action_space,
     grad_norm,
     obs_space,
+    outside_noise,
     perturb_,
+    rtac_config,
     rtmdp_layout,
     set_popart,
 )
 
 
 def make_rtac(layout: ObservationLayout | None = None, **overrides: object) -> RTAC:
-    config = RTACConfig(hidden_sizes=HIDDEN, **overrides)  # type: ignore[arg-type]
-    return RTAC(config, obs_space(), action_space(), layout or rtmdp_layout(), seed=2)
+    return RTAC(
+        rtac_config(**overrides), obs_space(), action_space(), layout or rtmdp_layout(), seed=2
+    )
+
+
+def losses(agent: RTAC, batch: Batch) -> RTACLoss:
+    """The loss terms on ``batch`` with noise that leaves the agent's generator alone."""
+    (noise,) = outside_noise(batch.action.shape, 1)
+    return agent.losses(batch, agent.value_target(batch, noise), noise)
 
 
 class ReferenceNetworks:
@@ -64,14 +78,17 @@ class ReferenceNetworks:
             self.critic = ref.rescaled(self.critic, old, new)
 
 
-@pytest.mark.parametrize("separate", [False, True])
-def test_update_matches_hand_computed_losses(separate: bool, batch: Batch) -> None:
+@pytest.mark.parametrize("updates", [30, ref.START_RESCALE - 1], ids=["rescaling", "warm-up"])
+@pytest.mark.parametrize("separate", [False, True], ids=["merged", "separate"])
+def test_update_matches_hand_computed_losses(separate: bool, updates: int, batch: Batch) -> None:
     agent = make_rtac(separate=separate)
+    cfg = agent.config
     perturb_(agent.model_target)  # target values must differ from the online ones
     mu, sigma, mu_bar, sigma_bar = 3.0, 2.0, -1.0, 4.0
-    set_popart(agent.popart, mu, sigma, updates=10)  # rescaling on (updates >= 8)
-    set_popart(agent.popart_target, mu_bar, sigma_bar, updates=10)
+    set_popart(agent.popart, mu, sigma, updates)
+    set_popart(agent.popart_target, mu_bar, sigma_bar, updates)
     x, r, done = ref.np64(batch.obs), ref.np64(batch.reward), ref.np64(batch.terminated)
+    assert 0 < done.sum() < len(done)  # the (1 − terminated) masks matter
     g = torch.Generator()
     g.set_state(agent.generator.get_state())
     eps = torch.randn((len(r), ACTION_DIM), generator=g).double().numpy()
@@ -79,25 +96,40 @@ def test_update_matches_hand_computed_losses(separate: bool, batch: Batch) -> No
 
     a_new, logp = ref.squashed_sample(*online.policy(x), eps)  # ã ~ π(·|x_t)
     next_x = ref.np64(batch.next_obs)
+    assert not np.allclose(next_x[:, STATE_DIM:], a_new)
     next_x[:, STATE_DIM:] = a_new  # (s_{t+1}, ã): the stored next action is replaced
     # (1) target networks, target statistics; γ on the bootstrap, entropy term unmasked
-    y = 5.0 * r + 0.99 * (1 - done) * (sigma_bar * target.values(next_x).min(0) + mu_bar) - logp
-    # (2)-(4) statistics update, rescaled value heads, loss in normalised units
-    mu2, _, sigma2 = ref.popart_step(mu, mu**2 + sigma**2, 10, y)
-    online.rescale((mu, sigma), (mu2, sigma2))
+    bootstrap = cfg.gamma * (1 - done)
+    v_bar = sigma_bar * target.values(next_x).min(0) + mu_bar
+    y = cfg.reward_scale * r + bootstrap * v_bar - cfg.entropy_scale * logp
+    # (2)-(4) statistics update, value heads rescaled after the warm-up, normalised loss
+    mu2, nu2, sigma2 = ref.popart_step(mu, mu**2 + sigma**2, updates, y, cfg.pop_art_beta)
+    if updates >= ref.START_RESCALE:
+        online.rescale((mu, sigma), (mu2, sigma2))
     y_norm = (y - mu2) / sigma2
     value_loss = sum(((online.values(x)[e] - y_norm) ** 2).mean() for e in range(2))
     # (5) online values un-normalised, masked bootstrap, then (L - μ')/σ'
     v_next = (sigma2 * online.values(next_x) + mu2).min(0)
-    policy_loss = ((logp - 0.99 * (1 - done) * v_next).mean() - mu2) / sigma2
+    policy_loss = ((cfg.entropy_scale * logp - bootstrap * v_next).mean() - mu2) / sigma2
 
     metrics = agent.update(batch)
     assert metrics["train/loss_critic"].item() == pytest.approx(value_loss, rel=1e-4)
     assert metrics["train/loss_actor"].item() == pytest.approx(policy_loss, rel=1e-4, abs=1e-5)
-    total = 0.2 * policy_loss + 0.8 * value_loss
+    total = cfg.beta * policy_loss + (1 - cfg.beta) * value_loss
     assert metrics["train/loss_total"].item() == pytest.approx(total, rel=1e-4)
+    assert metrics["train/entropy"].item() == pytest.approx(-logp.mean(), rel=1e-4)
+    assert metrics["train/popart_mu"].item() == pytest.approx(mu2, rel=1e-5)
     assert metrics["train/popart_sigma"].item() == pytest.approx(sigma2, rel=1e-5)
-    assert agent.popart_target.std.item() == pytest.approx(0.995 * sigma_bar + 0.005 * sigma2)
+    assert agent.popart.updates == updates + 1
+    stats = agent.popart_target  # target statistics follow by Polyak τ
+    nu = mu_bar**2 + sigma_bar**2
+    for name, old, new in [
+        ("mean", mu_bar, mu2),
+        ("mean_square", nu, nu2),
+        ("std", sigma_bar, sigma2),
+    ]:
+        expected = (1 - cfg.tau) * old + cfg.tau * new
+        assert getattr(stats, name).item() == pytest.approx(expected, rel=1e-5), name
     assert set(metrics) <= set(RTAC.metric_keys)
 
 
@@ -147,7 +179,7 @@ def test_gradient_routing(separate: bool, term: str, batch: Batch) -> None:
         assert isinstance(model, MergedActorCritic)
         groups = _merged_groups(model)
     routes = SEPARATE_ROUTES if separate else MERGED_ROUTES
-    getattr(agent.losses(batch), term).backward()
+    getattr(losses(agent, batch), term).backward()
     for name, group in groups.items():
         masses = _mass(group)
         if name in routes[term]:
@@ -159,7 +191,7 @@ def test_gradient_routing(separate: bool, term: str, batch: Batch) -> None:
 
 def test_total_loss_reaches_everything_but_the_unused_head_and_targets(batch: Batch) -> None:
     agent = make_rtac()
-    agent.losses(batch).total.backward()
+    losses(agent, batch).total.backward()
     for name, p in agent.model.named_parameters():
         if name.startswith("policy_heads.1"):
             assert p.grad is None  # network 2's policy head is never used
@@ -168,14 +200,17 @@ def test_total_loss_reaches_everything_but_the_unused_head_and_targets(batch: Ba
     assert all(not p.requires_grad for p in agent.model_target.parameters())
 
 
-def test_whole_target_model_follows_by_polyak(batch: Batch) -> None:
-    agent = make_rtac()
+@pytest.mark.parametrize("separate", [False, True], ids=["merged", "separate"])
+def test_whole_target_model_follows_by_polyak(separate: bool, batch: Batch) -> None:
+    agent = make_rtac(separate=separate)
+    tau = agent.config.tau
+    perturb_(agent.model_target)
     before = [p.clone() for p in agent.model_target.parameters()]
     agent.update(batch)
     for old, new, online in zip(
         before, agent.model_target.parameters(), agent.model.parameters(), strict=True
     ):
-        torch.testing.assert_close(new, 0.995 * old + 0.005 * online)
+        torch.testing.assert_close(new, (1 - tau) * old + tau * online)
 
 
 def test_next_state_replaces_the_action_slice_anywhere() -> None:

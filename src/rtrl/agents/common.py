@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from rtrl.agents.config import config_to_dict
+from rtrl.agents.wrapping import find_layout
 from rtrl.buffers.batch import Batch, Observation
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
@@ -95,6 +96,10 @@ class OffPolicyAgent:
     name = "agent"
     metric_keys: tuple[str, ...] = ()
     """Every key :meth:`update` may return (the training logger's columns)."""
+    builds_observations = False
+    """Whether :meth:`update` builds observations at the layout's slices (RTAC's
+    ``(s_{t+1}, ã)``); :meth:`from_env` then refuses observation wrappers outside the
+    layout's owner."""
     optimizer: torch.optim.Optimizer
 
     def __init__(
@@ -130,13 +135,24 @@ class OffPolicyAgent:
         device: str | torch.device = "cpu",
         seed: int = 0,
     ) -> AgentT:
-        """Build from ``env``'s spaces and its ``observation_layout`` (``None`` if absent)."""
-        try:
-            layout = env.get_wrapper_attr("observation_layout")
-        except AttributeError:
-            layout = None
+        """Build from ``env``'s spaces and its ``observation_layout`` (``None`` if absent).
+
+        An agent that builds observations from the layout (:attr:`builds_observations`,
+        RTAC) refuses an observation-changing wrapper outside the layout's owner: the
+        buffer would store transformed observations, the agent would write raw values into
+        them. Pass-through wrappers (``TimeLimit``, ``RecordEpisodeStatistics``, ...) are
+        fine anywhere.
+        """
+        found = find_layout(env)
+        if found.changing and cls.builds_observations:
+            raise ValueError(
+                f"{cls.name} writes its actions into {found.owner}'s observation, but "
+                f"{', '.join(found.changing)} changes that observation outside {found.owner}: "
+                "keep RealTimeMDP outermost and put observation wrappers inside it, e.g. "
+                "RealTimeMDP(NormalizeObservation(env))"
+            )
         return cls(
-            config, env.observation_space, env.action_space, layout, device=device, seed=seed
+            config, env.observation_space, env.action_space, found.layout, device=device, seed=seed
         )
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
@@ -257,8 +273,12 @@ class OffPolicyAgent:
         """Inverse of :meth:`state_dict`; ``ValueError`` naming any structural mismatch.
 
         Everything is checked before anything is loaded. Scalar hyperparameters (``lr``,
-        ...) may differ: the agent keeps its own config. A checkpoint from another device
-        type (CPU ↔ CUDA) loads with a warning: the generator state cannot carry over.
+        ``gamma``, ...) may differ, and this agent's config is what runs (a resume with
+        ``--force --lr X`` trains with ``X``): the optimiser's state (Adam's moments and
+        step counts) comes from the checkpoint, its hyperparameters do not (``lr`` from
+        ``config.lr``, Adam's constants and fused/foreach choice from :func:`make_adam`). A
+        checkpoint from another device type (CPU ↔ CUDA) loads with a warning: the generator
+        state cannot carry over.
         """
         missing = {"format_version", "agent", "layout", "modules", "optimizer", "generator"}
         missing -= set(state)
@@ -284,10 +304,11 @@ class OffPolicyAgent:
             )
         for name, module in modules.items():
             check_same_shapes(name, module.state_dict(), saved[name])
+        optimizer = self._own_hyperparameters(state["optimizer"])
         for name, module in modules.items():
             module.load_state_dict(saved[name])
         self._acting = None
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.optimizer.load_state_dict(optimizer)
         generator = state["generator"]
         if generator["device"] == self.device.type:
             self.generator.set_state(generator["state"].cpu())
@@ -297,6 +318,24 @@ class OffPolicyAgent:
                 "its random stream continues from this agent's seed, not the checkpoint's",
                 stacklevel=2,
             )
+
+    def _own_hyperparameters(self, saved: dict[str, Any]) -> dict[str, Any]:
+        """``saved`` optimiser state with this agent's param-group hyperparameters.
+
+        The groups are replaced before loading, not after: torch places the step counts by
+        the groups' fused/capturable flags while it loads.
+        """
+        own = self.optimizer.state_dict()["param_groups"]
+        if len(saved["param_groups"]) != len(own):
+            raise ValueError(
+                f"checkpoint optimiser has {len(saved['param_groups'])} parameter groups, "
+                f"this agent's has {len(own)}"
+            )
+        groups = [
+            {**mine, "lr": self.config.lr, "params": theirs["params"]}
+            for mine, theirs in zip(own, saved["param_groups"], strict=True)
+        ]
+        return {**saved, "param_groups": groups}
 
 
 def check_same_shapes(name: str, expected: dict[str, Any], got: dict[str, Any]) -> None:

@@ -3,12 +3,16 @@
 The critic is a state-value function of the augmented state ``x_t = (s_t, a_t)``, so it
 can share one network with the actor. For a batch ``(x_t, r_t, s_{t+1}, terminated)``
 draw ``ã ~ π(·|x_t)`` by reparameterisation; ``(s_{t+1}, ã)`` is the next augmented state
-(the stored next action is not used: RTMDP's action part is known dynamics, §3.2). One
-update, with DESIGN.md's Pop-Art order of operations:
+(the stored next action is not used: RTMDP's action part is known dynamics, §3.2).
+:meth:`RTAC.update` runs steps 1–2, which change the agent, then :meth:`RTAC.losses`
+(steps 3–5), a pure function of the parameters, the batch, ``y`` and the noise; DESIGN.md's
+Pop-Art order of operations:
 
 1. ``y = reward_scale·r + γ(1 − terminated)·min_i v̄_i(s_{t+1}, ã) − entropy_scale·log π(ã|x_t)``
-   with the *target* networks ``v̄`` un-normalised by the *target* statistics (no gradient);
-2. Pop-Art statistics update with ``y`` and output-preserving rescale of both value heads;
+   with the *target* networks ``v̄`` un-normalised by the *target* statistics
+   (:meth:`RTAC.value_target`, no gradient);
+2. Pop-Art statistics update with ``y`` and output-preserving rescale of both value heads
+   (in place);
 3. ``y`` normalised with the new statistics;
 4. value loss ``Σ_i MSE(v_i(x_t), y_norm)``;
 5. policy loss ``E[entropy_scale·log π(ã|x_t) − γ(1 − terminated)·min_i v_i(s_{t+1}, ã)]``
@@ -109,6 +113,7 @@ class RTAC(OffPolicyAgent):
 
     name = "RTAC"
     config: RTACConfig
+    builds_observations = True
     metric_keys = (
         "train/loss_critic",
         "train/loss_actor",
@@ -141,10 +146,12 @@ class RTAC(OffPolicyAgent):
         self._target_params = list(self.model_target.parameters())
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One gradient step on ``batch``; returns detached 0-d metrics."""
-        noise = self.draw_noise(1, batch.action.shape)[0]  # ε of ã
+        """One gradient step on ``batch`` (steps 1–5); returns detached 0-d metrics."""
+        noise = self.draw_noise(1, batch.action.shape)[0]  # ε of ã (steps 1 and 5)
         with autocast(self.config.bf16, self.device):
-            loss = self.losses(batch, noise)
+            y = self.value_target(batch, noise)  # (1)
+            self.popart.update_(y, self.model.value_layers())  # (2)
+            loss = self.losses(batch, y, noise)  # (3)-(5)
         self.optimizer.zero_grad(set_to_none=True)
         loss.total.backward()
         self.optimizer.step()
@@ -157,30 +164,26 @@ class RTAC(OffPolicyAgent):
             **self.popart.metrics(),
         }
 
-    def losses(self, batch: Batch, noise: torch.Tensor | None = None) -> RTACLoss:
-        """Steps (1)–(5) of the module docstring: the named loss terms for ``batch``.
+    def losses(self, batch: Batch, y: torch.Tensor, noise: torch.Tensor) -> RTACLoss:
+        """Steps (3)–(5) of the module docstring: the named loss terms for ``batch``.
 
-        Step (2) updates the Pop-Art statistics and rescales the value heads in place; it
-        has to sit between the target and the losses (DESIGN.md's order).
+        A pure function of the parameters, ``batch``, ``y`` and ``noise``: it changes
+        nothing (no Pop-Art step, no draw from the generator), so calling it twice gives the
+        same terms. The Pop-Art statistics must already have seen ``y`` (step 2).
 
         Args:
             batch: the transitions.
-            noise: standard-normal ``ε`` ``(B, A)`` of ``ã``; drawn from the agent's
-                generator when ``None``.
+            y: ``(B,)`` un-normalised value targets of :meth:`value_target` (step 1).
+            noise: standard-normal ``ε`` ``(B, A)`` of ``ã``, the one ``y`` was built with.
         """
-        if noise is None:
-            noise = self.draw_noise(1, batch.action.shape)[0]
         cfg = self.config
-        bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
         features = self.model.features(flat(batch.obs))
         action, log_prob = self.model.policy(features).reparameterize(noise)  # ã ~ π(·|x_t)
-        next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã), graph to ã
-
-        y = self.value_target(batch, next_x, log_prob)  # (1), under no_grad
-        self.popart.update_(y, self.model.value_layers())  # (2)
         value = mse_sum(self.model.values(features), self.popart.normalize(y))  # (3), (4)
 
+        next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã), graph to ã
         v_next = self.model.value_at(next_x, frozen=True).amin(0)  # (5), gradient to ã only
+        bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
         policy = (cfg.entropy_scale * log_prob - bootstrap * self.popart.unnormalize(v_next)).mean()
         policy = self.popart.normalize(policy)
         total = cfg.beta * policy + (1.0 - cfg.beta) * value
@@ -192,17 +195,19 @@ class RTAC(OffPolicyAgent):
         return torch.cat([head, action, tail], -1)
 
     @torch.no_grad()
-    def value_target(
-        self, batch: Batch, next_x: torch.Tensor, log_prob: torch.Tensor
-    ) -> torch.Tensor:
+    def value_target(self, batch: Batch, noise: torch.Tensor) -> torch.Tensor:
         """Step (1): the un-normalised value target ``y`` ``(B,)`` (no gradient).
 
         Args:
-            batch: the transitions (``reward``, ``terminated``).
-            next_x: ``(B, obs_dim)`` next augmented states ``(s_{t+1}, ã)``.
-            log_prob: ``(B,)`` ``log π(ã|x_t)``.
+            batch: the transitions (``obs``, ``reward``, ``next_obs``, ``terminated``).
+            noise: standard-normal ``ε`` ``(B, A)`` of ``ã ~ π(·|x_t)``.
         """
         cfg = self.config
+        # ã from the same ε as in losses(). The acting path runs network 1's trunk alone,
+        # half the work of features(); its kernel may round differently, which a target can
+        # afford.
+        action, log_prob = self.model.act_policy(flat(batch.obs)).reparameterize(noise)
+        next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã)
         v_next = self.popart_target.unnormalize(self.model_target.value_at(next_x).amin(0))
         bootstrap = cfg.gamma * (1.0 - batch.terminated)
         return cfg.reward_scale * batch.reward + bootstrap * v_next - cfg.entropy_scale * log_prob

@@ -3,12 +3,15 @@
 Twin Q networks (one batched :class:`~rtrl.nn.EnsembleMLP`), Polyak target critics (only
 the critics have targets), a tanh-Gaussian actor, rewards scaled by ``reward_scale`` and
 the entropy term weighted by ``entropy_scale`` on those scaled rewards. With Pop-Art (the
-default, as the paper's SAC runs) the Q heads predict normalised values; one update is:
+default, as the paper's SAC runs) the Q heads predict normalised values. :meth:`SAC.update`
+runs steps 1–2, which change the agent, then :meth:`SAC.losses` (steps 3–5), a pure
+function of the parameters, the batch, ``y`` and the noise:
 
 1. ``y = reward_scale·r + γ(1 − terminated)(min_i Q̄_i(s', a') − entropy_scale·log π(a'|s'))``
    with ``a' ~ π(·|s')`` from the current policy and ``Q̄`` un-normalised by the *target*
-   statistics;
-2. Pop-Art statistics update with ``y`` and output-preserving rescale of the Q output layer;
+   statistics (:meth:`SAC.q_target`, no gradient);
+2. Pop-Art statistics update with ``y`` and output-preserving rescale of the Q output layer
+   (in place);
 3. ``y`` normalised with the new statistics;
 4. critic loss ``Σ_i MSE(Q_i(s, a), y_norm)`` in normalised units;
 5. actor loss ``E[entropy_scale·log π(ã|s) − min_i Q_i(s, ã)]`` with the online Q
@@ -17,7 +20,8 @@ default, as the paper's SAC runs) the Q heads predict normalised values; one upd
    subtraction of ``μ`` and division by ``σ``: ``(L − μ)/σ``. Dividing by ``σ`` keeps the
    actor's gradient scale independent of the return scale; ``μ`` changes no gradient.
 
-Noise is drawn from the agent's generator in this order: ``a'`` (step 1), then ``ã``.
+``update`` draws the noise from the agent's generator up front, in this order: ``ε'`` of
+``a'`` (step 1), then ``ε`` of ``ã``.
 One fused Adam steps actor, critics (and the entropy coefficient): Adam is per-parameter,
 so this equals the reference code's separate optimisers with the same learning rate.
 """
@@ -26,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -160,10 +163,12 @@ class SAC(OffPolicyAgent):
         return self.config.entropy_scale if self.temperature is None else self.temperature()
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One gradient step on ``batch``; returns detached 0-d metrics."""
-        noise = self.draw_noise(2, batch.action.shape)  # ε' for a' (step 1), then ε for ã
+        """One gradient step on ``batch`` (steps 1–5); returns detached 0-d metrics."""
+        noise_next, noise = self.draw_noise(2, batch.action.shape)  # ε' for a', then ε for ã
         with autocast(self.config.bf16, self.device):
-            loss = self.losses(batch, noise)
+            y = self.q_target(batch, noise_next)  # (1)
+            self.popart.update_(y, [self.critic.output_layer])  # (2)
+            loss = self.losses(batch, y, noise)  # (3)-(5)
         self.optimizer.zero_grad(set_to_none=True)
         loss.total().backward()
         self.optimizer.step()
@@ -180,27 +185,24 @@ class SAC(OffPolicyAgent):
             metrics["train/entropy_scale"] = self.temperature()  # after this step
         return metrics
 
-    def losses(self, batch: Batch, noise: Sequence[torch.Tensor] | None = None) -> SACLoss:
-        """Steps (1)–(5) of the module docstring: the named loss terms for ``batch``.
+    def losses(self, batch: Batch, y: torch.Tensor, noise: torch.Tensor) -> SACLoss:
+        """Steps (3)–(5) of the module docstring: the named loss terms for ``batch``.
 
-        Step (2) updates the Pop-Art statistics and rescales the Q output layer in place;
-        it has to sit between the target and the losses (DESIGN.md's order).
+        A pure function of the parameters, ``batch``, ``y`` and ``noise``: it changes
+        nothing (no Pop-Art step, no draw from the generator), so calling it twice gives the
+        same terms. The Pop-Art statistics must already have seen ``y`` (step 2).
 
         Args:
             batch: the transitions.
-            noise: standard-normal ``(ε', ε)``, each ``(B, A)``, for ``a'`` and ``ã``; drawn
-                from the agent's generator, in this order, when ``None``.
+            y: ``(B,)`` un-normalised critic targets of :meth:`q_target` (step 1).
+            noise: standard-normal ``ε`` ``(B, A)`` of ``ã ~ π(·|s)``.
         """
-        if noise is None:
-            noise = self.draw_noise(2, batch.action.shape)
         alpha = self.entropy_coefficient()
         obs = flat(batch.obs)
-        y = self.q_target(batch, alpha, noise[0])  # (1)
-        self.popart.update_(y, [self.critic.output_layer])  # (2)
         q = self.critic(torch.cat([obs, batch.action], -1)).squeeze(-1)  # (2, B)
         critic = mse_sum(q, self.popart.normalize(y))  # (3), (4)
 
-        action, log_prob = self.actor(obs).reparameterize(noise[1])  # (5): ã ~ π(·|s)
+        action, log_prob = self.actor(obs).reparameterize(noise)  # (5): ã ~ π(·|s)
         q_pi = self.critic(torch.cat([obs, action], -1), frozen=True).squeeze(-1).amin(0)
         actor = (alpha * log_prob - self.popart.unnormalize(q_pi)).mean()
         actor = self.popart.normalize(actor)
@@ -209,17 +211,14 @@ class SAC(OffPolicyAgent):
         return SACLoss(critic, actor, alpha_loss, log_prob.detach())
 
     @torch.no_grad()
-    def q_target(
-        self, batch: Batch, alpha: float | torch.Tensor, noise: torch.Tensor
-    ) -> torch.Tensor:
+    def q_target(self, batch: Batch, noise: torch.Tensor) -> torch.Tensor:
         """Step (1): the un-normalised critic target ``y`` ``(B,)`` (no gradient).
 
         Args:
             batch: the transitions.
-            alpha: the entropy coefficient.
             noise: standard-normal ``ε'`` ``(B, A)`` of ``a' ~ π(·|s')``.
         """
-        cfg = self.config
+        cfg, alpha = self.config, self.entropy_coefficient()
         next_obs = flat(batch.next_obs)
         next_action, next_log_prob = self.actor(next_obs).reparameterize(noise)
         q_next = self.critic_target(torch.cat([next_obs, next_action], -1))
