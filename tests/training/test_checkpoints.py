@@ -280,3 +280,20 @@ def test_json_files_are_written_durably(tmp_path: Path, monkeypatch: pytest.Monk
     write_json_atomic(tmp_path / "config.json", {"a": 1})
     assert paths == [str(tmp_path / "config.json.tmp"), str(tmp_path)]
     assert (tmp_path / "config.json").read_text() == '{\n  "a": 1\n}\n'
+
+
+def test_an_unreplayable_env_resumes_between_episodes_without_losing_one(tmp_path: Path) -> None:
+    spec = tiny_spec(
+        tmp_path / "run", env="rtrl-test/Unreplayable-v0", steps=170, checkpoint_every=1000
+    )
+    with pytest.warns(ReplayWarning, match="is not replayable"):
+        train(with_train(spec, steps=120))  # the final checkpoint checks its replay too
+    loop = load_state(latest_checkpoint(spec.run_dir / "checkpoint"))["loop"]
+    assert (loop["replayable"], loop["current"]["length"]) == (False, 20)
+    with pytest.warns(ReplayWarning, match="not replayable; the run continues from a new"):
+        train(spec)  # 120 → 170: episode 2 is dropped, 3 runs 120–170 and ends
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ReplayWarning)
+        train(with_train(spec, steps=190))  # from the boundary at 170: a reset, no warning
+    loop = load_state(latest_checkpoint(spec.run_dir / "checkpoint"))["loop"]
+    assert (loop["episode"], loop["current"]["length"]) == (4, 20)

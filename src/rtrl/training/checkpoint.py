@@ -49,9 +49,11 @@ def save_checkpoint(
         CheckpointError: the checkpoint could not be written (e.g. no space left); the
             previous checkpoint is kept.
     """
-    folder.mkdir(parents=True, exist_ok=True)
     tmp = folder / f".tmp-{step}"
     try:
+        if not folder.is_dir():
+            folder.mkdir(parents=True)
+            fsync_path(folder.parent)  # the folder's own entry survives a power loss too
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir()

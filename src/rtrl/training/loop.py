@@ -7,7 +7,8 @@ every ``log_every`` steps, evaluate every ``eval_every`` steps and at the end; w
 episode ended, record it and reset the env with the next episode's seed; then checkpoint
 when due: at every multiple of ``checkpoint_every``, at ``steps``, and at once when
 SIGINT/SIGTERM asked to stop (the run then exits after at most one env step, its updates
-and an evaluation due at that step).
+and an evaluation due at that step; in an env that is not replayable, below, at the end
+of the episode).
 
 Checkpoints at any step (docs/design.md): a checkpoint holds the episode in progress (its
 reset seed, the actions applied since, return, length, observation; :mod:`.episode`).
@@ -17,7 +18,8 @@ replay is checked in a fresh env; an env that fails it is not replayable: one wa
 it, and from then on periodic and signal checkpoints wait for the end of the episode. The
 checkpoint at ``steps`` is written anyway (the final agent is always kept); extending such
 a run continues from a new episode. Because every seed derives from the run seed, a resumed
-run reproduces the uninterrupted one exactly (on the CPU, same thread count).
+run reproduces the uninterrupted one exactly (on the CPU; the thread count changes no
+result, see :mod:`.threads`).
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences, write_json_atomic
 from rtrl.training.spec import AGENTS, RunSpec
 from rtrl.training.state import LoopState
+from rtrl.training.threads import FixedThreads, ThreadTuner, single_threaded_numpy
 
 #: Losses are checked for NaN/inf at least this often (in updates) and before checkpoints.
 NAN_CHECK_EVERY = 250
@@ -88,6 +91,16 @@ def train(spec: RunSpec) -> RunResult:
         lock.close()
 
 
+def choose_threads(threads: int, device: str) -> FixedThreads | ThreadTuner:
+    """``threads`` fixed when positive; 0: tuned by timing on the CPU (:mod:`.threads`),
+    torch's default on an accelerator (its kernels do not run on these threads)."""
+    if threads > 0:
+        return FixedThreads(threads)
+    if torch.device(device).type != "cpu":
+        return FixedThreads(torch.get_num_threads())
+    return ThreadTuner.for_this_process()
+
+
 class Trainer:
     """One process driving one run folder (use :func:`train`, which takes the lock)."""
 
@@ -95,8 +108,8 @@ class Trainer:
         self.spec, self.run_dir, self.config = spec, run_dir, spec.train
         self._check_stored_config()
         keep_freed_memory()  # no page faults on the update's activations (rtrl.nn.runtime)
-        if self.config.threads > 0:
-            torch.set_num_threads(self.config.threads)
+        self._caller_threads = torch.get_num_threads()  # given back when the loop ends
+        self.threads = choose_threads(self.config.threads, self.config.device)
         self.env = make_env(spec.env)
         self.eval_env = make_env(spec.env)
         agent_class = AGENTS[spec.agent][0]
@@ -188,6 +201,9 @@ class Trainer:
         if current is None:  # a format-1 checkpoint: taken between two episodes
             state.current = Episode.start(self.env, self._episode_seed())
             return
+        if current.length == 0 and not state.replayable:  # between two episodes: a reset
+            state.current = Episode.start(self.env, current.seed)
+            return
         if state.replayable:
             check = current.replay(self.env)
             if check.matches:
@@ -214,6 +230,13 @@ class Trainer:
         self._stop_signal = signum
 
     def _loop(self, progress: Progress) -> str:
+        try:
+            with single_threaded_numpy():
+                return self._steps(progress)
+        finally:
+            torch.set_num_threads(self._caller_threads)
+
+    def _steps(self, progress: Progress) -> str:
         state, config = self.state, self.config
         if state.current is None:
             state.current = Episode.start(self.env, self._episode_seed())
@@ -255,13 +278,15 @@ class Trainer:
         """At ``steps``; at a multiple of ``checkpoint_every`` or on a signal, where the
         episode in progress replays (else at the next episode boundary)."""
         state, config = self.state, self.config
-        if state.step == config.steps:
-            return True  # the final agent is always kept
+        assert state.current is not None
+        if state.step == config.steps:  # the final agent is always kept
+            if state.current.length > 0:
+                self._replay_holds()  # records (and warns) whether a resume can replay it
+            return True
         every = config.checkpoint_every
         periodic = state.step // every > state.last_checkpoint // every
         if not (periodic or self._stop_signal is not None):
             return False
-        assert state.current is not None
         return state.current.length == 0 or self._replay_holds()
 
     def _replay_holds(self) -> bool:
@@ -296,7 +321,7 @@ class Trainer:
         state = self.state
         batch_size = self.spec.agent_config.batch_size
         for _ in range(self.config.updates_per_step):
-            metrics = self.agent.update(self.buffer.sample(batch_size))
+            metrics = self.threads.call(lambda: self.agent.update(self.buffer.sample(batch_size)))
             for key, value in metrics.items():
                 total = state.metric_sums.get(key)
                 state.metric_sums[key] = value.detach() if total is None else total + value
@@ -331,6 +356,7 @@ class Trainer:
             for key, value in zip(state.metric_sums, means.tolist(), strict=True):
                 row[key.split("/", 1)[-1]] = value
         row["time_elapsed_s"] = state.elapsed
+        row["time_threads"] = self.threads.threads
         row["time_steps_per_s"] = steps_per_s
         self.logger.log(row)
         state.window = EpisodeStats([], [])

@@ -10,8 +10,9 @@
   evaluation episodes (eval); empty when no episode ended;
 - one column per agent metric (e.g. ``loss_critic``), the mean over the updates in the
   window, empty before training starts and on eval rows;
-- ``time_*`` columns (wall-clock seconds, steps/s): the only columns that may differ
-  between a resumed and an uninterrupted run.
+- ``time_*`` columns (wall-clock seconds, steps/s, the CPU threads the updates used at the
+  row, see :mod:`rtrl.training.threads`): the only columns that may differ between a
+  resumed and an uninterrupted run.
 
 Resuming truncates both files to the byte sizes recorded in the checkpoint, so rows and
 events written after it are dropped, never duplicated.
@@ -31,7 +32,7 @@ import numpy as np
 from rtrl.training.run_dir import fsync_path
 
 BASE_COLUMNS = ("step", "phase", "return_mean", "return_std", "episodes", "length_mean")
-TIME_COLUMNS = ("time_elapsed_s", "time_steps_per_s")
+TIME_COLUMNS = ("time_elapsed_s", "time_steps_per_s", "time_threads")
 
 
 def metric_column(key: str) -> str:
@@ -64,11 +65,21 @@ class MetricsLogger:
             self._truncate(path, sizes.get(f"tensorboard/{path.name}", 0))
         if not self.csv_path.exists() or self.csv_path.stat().st_size == 0:
             self._append_csv(self.columns)
-        elif self._read_header() != list(self.columns):
-            raise ValueError(f"{self.csv_path} has different columns than this agent logs")
+        else:
+            self._adopt_header(self._read_header())
         from torch.utils.tensorboard import SummaryWriter  # slow import: only when used
 
         self._writer = SummaryWriter(str(self.tensorboard_dir), flush_secs=30)
+
+    def _adopt_header(self, header: list[str]) -> None:
+        """Continue a file with its own header: it may lack time columns added since it was
+        written (those are then not logged), nothing else."""
+        missing = [c for c in self.columns if c not in header]
+        if [c for c in self.columns if c in header] != header or not all(
+            c.startswith("time_") for c in missing
+        ):
+            raise ValueError(f"{self.csv_path} has different columns than this agent logs")
+        self.columns = tuple(header)
 
     def log(self, row: dict[str, Any]) -> None:
         """Append one row (missing columns stay empty) and its scalars to TensorBoard."""
