@@ -2,7 +2,8 @@
 
 Layers, top to bottom (each may import only those above it): ``rtrl.wrappers``,
 ``rtrl.envs``, ``rtrl.nn``, ``rtrl.buffers``, ``rtrl.agents``, ``rtrl.training``,
-``rtrl.cli``. See ``DESIGN.md`` for the semantics.
+``rtrl.experiments``, ``rtrl.cli``. See ``docs/design.md`` in the repository for the
+architecture and the exact semantics.
 """
 
 from __future__ import annotations

@@ -64,7 +64,7 @@ def squashed_sample(mean: Array, log_std: Array, noise: Array) -> tuple[Array, A
 
 
 START_RESCALE = 8
-"""Pop-Art statistics updates before the output-preserving rescale begins (DESIGN.md)."""
+"""Pop-Art statistics updates before the output-preserving rescale begins (docs/design.md)."""
 
 
 def popart_step(

@@ -1,7 +1,7 @@
 """Plain torch SAC and RTAC updates: one ``nn.Sequential`` per network, plain Adam.
 
 The reference for the optimised agents (ensemble ``baddbmm`` twins, fused Adam, foreach
-Polyak, noise drawn up front, bf16 off): written from DESIGN.md with nothing shared but the
+Polyak, noise drawn up front, bf16 off): written from docs/design.md with nothing shared but the
 initial parameters, so equal results over many updates show that the optimisations left the
 math alone. Noise comes from a generator in the agent's initial state, in the agent's order.
 """
@@ -52,7 +52,7 @@ def frozen(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
 
 
 class PopArtStats:
-    """Scalar Pop-Art statistics as plain floats (DESIGN.md "Pop-Art")."""
+    """Scalar Pop-Art statistics as plain floats (docs/design.md, "Pop-Art")."""
 
     def __init__(self, beta: float) -> None:
         self.mu, self.nu, self.sigma, self.n, self.beta = 0.0, 1.0, 1.0, 0, beta

@@ -1,4 +1,4 @@
-"""``losses()`` is a pure function of parameters, batch, ``y`` and noise (DESIGN.md layers).
+"""``losses()`` is a pure function of parameters, batch, ``y`` and noise (docs/design.md, layers).
 
 ``update()`` takes the target ``y`` (step 1) and the Pop-Art step (2) itself, so that the
 loss terms (3)–(5) can be computed, inspected and differentiated any number of times

@@ -1,11 +1,11 @@
-"""Real-Time Actor-Critic (paper §4; DESIGN.md "RTAC").
+"""Real-Time Actor-Critic (paper §4; docs/design.md, "RTAC").
 
 The critic is a state-value function of the augmented state ``x_t = (s_t, a_t)``, so it
 can share one network with the actor. For a batch ``(x_t, r_t, s_{t+1}, terminated)``
 draw ``ã ~ π(·|x_t)`` by reparameterisation; ``(s_{t+1}, ã)`` is the next augmented state
 (the stored next action is not used: RTMDP's action part is known dynamics, §3.2).
 :meth:`RTAC.update` runs steps 1–2, which change the agent, then :meth:`RTAC.losses`
-(steps 3–5), a pure function of the parameters, the batch, ``y`` and the noise; DESIGN.md's
+(steps 3–5), a pure function of the parameters, the batch, ``y`` and the noise; docs/design.md's
 Pop-Art order of operations:
 
 1. ``y = reward_scale·r + γ(1 − terminated)·min_i v̄_i(s_{t+1}, ã) − entropy_scale·log π(ã|x_t)``
@@ -20,7 +20,7 @@ Pop-Art order of operations:
    only), ``v`` un-normalised, then ``(L − μ)/σ`` as the reference code;
 
 and the total ``β·policy + (1 − β)·value`` is minimised by one Adam over all parameters;
-the whole target model is Polyak-averaged. As DESIGN.md (and the reference code) and
+the whole target model is Polyak-averaged. As docs/design.md (and the reference code) and
 unlike the printed Eq. (EqVtarget), the target has the factor γ and its entropy term is
 neither discounted nor masked; the policy loss masks the bootstrap by ``1 − terminated``.
 """

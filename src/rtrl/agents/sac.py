@@ -1,4 +1,4 @@
-"""Soft Actor-Critic, the paper's baseline (Haarnoja et al. 2018; DESIGN.md "SAC").
+"""Soft Actor-Critic, the paper's baseline (Haarnoja et al. 2018; docs/design.md, "SAC").
 
 Twin Q networks (one batched :class:`~rtrl.nn.EnsembleMLP`), Polyak target critics (only
 the critics have targets), a tanh-Gaussian actor, rewards scaled by ``reward_scale`` and
@@ -16,7 +16,7 @@ function of the parameters, the batch, ``y`` and the noise:
 4. critic loss ``Σ_i MSE(Q_i(s, a), y_norm)`` in normalised units;
 5. actor loss ``E[entropy_scale·log π(ã|s) − min_i Q_i(s, ã)]`` with the online Q
    un-normalised (parameters frozen: the gradient reaches only the actor through ``ã``),
-   then, by analogy with DESIGN.md's RTAC rule and as the reference code does, the
+   then, by analogy with docs/design.md's RTAC rule and as the reference code does, the
    subtraction of ``μ`` and division by ``σ``: ``(L − μ)/σ``. Dividing by ``σ`` keeps the
    actor's gradient scale independent of the return scale; ``μ`` changes no gradient.
 

@@ -3,7 +3,7 @@
 Storage is numpy, one ``(capacity, *shape)`` array per field, in the observation space's own
 dtype (uint8 images stay uint8, in storage and in sampled tensors; agents normalise). Actions,
 rewards and the two episode-end flags are float32. ``next_obs`` is stored explicitly, so the
-real final observation of a truncated episode is kept (``DESIGN.md``, "Truncation").
+real final observation of a truncated episode is kept (docs/design.md, "Truncation").
 The ``.npz`` file format of ``save``/``load`` is in :mod:`rtrl.buffers.persistence`.
 """
 

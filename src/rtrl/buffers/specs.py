@@ -4,7 +4,7 @@ A :class:`FieldSpec` is the per-transition shape and numpy dtype of one stored a
 observation layout is a dict of them (one entry under the key ``""`` for a non-Dict space),
 which the buffer turns into preallocated ``(capacity, *shape)`` arrays. The memory estimate
 the available-memory probe and the refusal live here too, so that a buffer can be refused *before*
-anything is allocated (``DESIGN.md``, "Bad input").
+anything is allocated (docs/design.md, "Bad input").
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``rtrl bench``: training speed of rtrl SAC/RTAC against Stable-Baselines3 SAC, side by side.
 
-One call measures, on this machine and in this process (DESIGN.md "Speed"):
+One call measures, on this machine and in this process (docs/design.md, "Speed"):
 
 - env steps per second of the default ``rtrl train`` path (:func:`rtrl.training.loop.train`,
   one update per env step) and of SB3 ``SAC.learn`` pinned to the same settings (α = 0.2,

@@ -1,4 +1,4 @@
-"""Neural-network building blocks shared by the agents (DESIGN.md layer ``rtrl.nn``).
+"""Neural-network building blocks shared by the agents (docs/design.md, layer ``rtrl.nn``).
 
 - :mod:`rtrl.nn.networks`: ``mlp`` builder and :class:`EnsembleMLP` (twin networks as one
   batched computation).

@@ -3,7 +3,7 @@
 The paper's networks are 2×256 ReLU MLPs (Table 2). Twin critics (SAC) and twin value
 networks (RTAC) are ensembles of ``E = 2`` identical MLPs; :class:`EnsembleMLP` stores each
 layer's weights stacked as ``(E, in, out)`` and evaluates all members with one
-``torch.baddbmm`` per layer, so "twin Q" is one network call (DESIGN.md, "Speed").
+``torch.baddbmm`` per layer, so "twin Q" is one network call (docs/design.md, "Speed").
 """
 
 from __future__ import annotations

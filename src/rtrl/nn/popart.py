@@ -8,7 +8,7 @@ value layer, ``W ← W·σ/σ'`` and ``b ← (σ·b + μ − μ')/σ'``, so the 
 preserved ("Preserving Outputs Precisely"); as in the paper's reference code, rescaling
 starts only after ``start_rescale = 8`` updates, while the first statistics are still
 dominated by single batches. The order of operations inside an agent update is
-DESIGN.md's (1)–(5); :class:`IdentityNormalizer` is the drop-in for ``pop_art=False``.
+docs/design.md's (1)–(5); :class:`IdentityNormalizer` is the drop-in for ``pop_art=False``.
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ class PopArt(IdentityNormalizer):
         return torch.addcmul(self.mean, x, self.std)
 
     def follow_(self, source: IdentityNormalizer, tau: float) -> None:
-        """Polyak-average ``μ, ν, σ`` towards ``source``'s (target statistics, DESIGN.md).
+        """Polyak-average ``μ, ν, σ`` towards ``source``'s (target statistics, docs/design.md).
 
         ``σ`` is averaged itself, not recomputed from the averaged moments, as in the
         paper's reference code.

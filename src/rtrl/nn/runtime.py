@@ -1,4 +1,4 @@
-"""Process-wide settings that make small-batch training fast on a CPU (DESIGN.md "Speed").
+"""Process-wide settings that make small-batch training fast on a CPU (docs/design.md, "Speed").
 
 An update allocates and frees dozens of activation tensors of a few hundred KiB each. With
 glibc's default policy, blocks of that size are mapped fresh from the kernel (or the heap

@@ -1,4 +1,4 @@
-"""Tanh-squashed Gaussian policies (Haarnoja et al. 2018, App. C; DESIGN.md "Tanh-Gaussian").
+"""Tanh-squashed Gaussian policies (Haarnoja et al. 2018, App. C; docs/design.md, "Tanh-Gaussian").
 
 An action is ``a = tanh(u)`` with ``u ~ N(mean, exp(log_std)²)`` per dimension. Its
 log-density follows from the change of variables,
