@@ -20,6 +20,7 @@ from rtrl.nn.numpy_policy import NumpyPolicy
 policy = NumpyPolicy.load(sys.argv[1])
 obs = np.asarray(json.loads(sys.argv[2]), np.float32)
 print(json.dumps([policy.act(o, deterministic=True).tolist() for o in obs]))
+print(json.dumps([policy.act_env(o, deterministic=True).tolist() for o in obs]))
 print(json.dumps(policy.metadata))
 """
 
@@ -36,10 +37,13 @@ def test_exported_policy_acts_like_the_agent_without_torch(tmp_path: Path) -> No
          json.dumps(obs.tolist())],
         capture_output=True, text=True, check=True,
     )  # fmt: skip
-    actions_line, metadata_line = done.stdout.splitlines()
+    actions_line, env_actions_line, metadata_line = done.stdout.splitlines()
     agent = load_run_agent(run_dir).agent
-    expected = [agent.act(o, deterministic=True).tolist() for o in obs]
-    np.testing.assert_array_equal(np.array(json.loads(actions_line)), np.array(expected))
+    expected = np.array([agent.act(o, deterministic=True) for o in obs])
+    np.testing.assert_array_equal(np.array(json.loads(actions_line)), expected)
+    # Pendulum's torque bounds are [-2, 2]: the file records them, act_env applies them
+    np.testing.assert_array_equal(np.array(json.loads(env_actions_line)), 2 * expected)
+    assert "act_env() in the env's bounds [-2.0, 2.0]\n" in result.stdout
     metadata = json.loads(metadata_line)
     assert metadata["env"] == "Pendulum-v1"
     assert metadata["real_time"] is True

@@ -2,12 +2,49 @@
 
 from __future__ import annotations
 
+import dataclasses
+import sys
+import zlib
+from collections.abc import Iterator
+from typing import Any
+
+import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
 
-from rtrl.envs import EnvConfig, EnvError, derive_seed, make_env
+from rtrl.envs import EnvConfig, EnvError, check_env_id, derive_seed, env_action_space, make_env
 from rtrl.wrappers import RealTimeMDP
+
+ECHO64 = "rtrl-test/Echo64-v0"
+UNBOUNDED = "rtrl-test/UnboundedAction-v0"
+
+
+class Echo64(gym.Env[np.ndarray, np.ndarray]):
+    """float64 observations echoing the applied action; asymmetric action bounds."""
+
+    observation_space = spaces.Box(-10.0, 10.0, (2,), np.float64)
+
+    def __init__(self, high: float = 0.0) -> None:
+        self.action_space = spaces.Box(
+            np.array([0.0, -4.0], np.float32), np.array([4.0, high], np.float32)
+        )
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        super().reset(seed=seed)
+        return np.full(2, 0.1, np.float64), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        applied = np.array(action, np.float64)
+        return applied, 0.0, False, False, {"applied": applied}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered() -> Iterator[None]:
+    gym.register(ECHO64, entry_point=Echo64, max_episode_steps=3)
+    gym.register(UNBOUNDED, entry_point=lambda: Echo64(high=np.inf))
+    yield
+    del gym.registry[ECHO64], gym.registry[UNBOUNDED]
 
 
 def test_real_time_stack_on_pendulum() -> None:
@@ -31,6 +68,35 @@ def test_rescaled_action_reaches_the_env_bounds() -> None:
     # Pendulum's torque bound is 2: an action of 1 must be applied as torque 2.
     env.step(np.array([1.0], dtype=np.float32))
     assert env.unwrapped.last_u == pytest.approx(2.0)  # type: ignore[attr-defined]
+
+
+def test_stack_order_cast_then_rescale_then_rtmdp_outermost() -> None:
+    env = make_env(EnvConfig(id=ECHO64))
+    assert isinstance(env, RealTimeMDP)
+    assert env.observation_space.dtype == np.float32  # float64 E is cast
+    assert env.env.observation_space.dtype == np.float32  # ... inside RTMDP
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs, np.array([0.1, 0.1, 0.0, 0.0], np.float32))
+    assert obs.dtype == np.float32
+    # RTMDP stores the rescaled action; c = 0 is applied as the centre of E's bounds
+    obs, *_, truncated, info = env.step(np.array([1.0, -1.0], np.float32))
+    np.testing.assert_array_equal(info["applied"], [2.0, -2.0])
+    np.testing.assert_array_equal(obs, [2.0, -2.0, 1.0, -1.0])
+    assert obs.dtype == np.float32
+    assert not truncated
+    *_, truncated, info = env.step(np.array([-0.5, 0.5], np.float32))
+    np.testing.assert_array_equal(info["applied"], [4.0, -4.0])  # [1, -1] rescaled
+    assert not truncated
+    assert env.step(np.zeros(2, np.float32))[3]  # the registered limit of 3 steps
+    turn_based = make_env(EnvConfig(id=ECHO64, real_time=False))
+    assert turn_based.reset(seed=0)[0].dtype == np.float32
+    *_, info = turn_based.step(np.array([1.0, -1.0], np.float32))  # rescaled, applied at once
+    np.testing.assert_array_equal(info["applied"], [4.0, -4.0])
+
+
+def test_unbounded_action_space_is_refused() -> None:
+    with pytest.raises(EnvError, match=r"rtrl-test/UnboundedAction-v0.*unbounded"):
+        make_env(EnvConfig(id=UNBOUNDED))
 
 
 def test_turn_based_env_is_not_wrapped_in_rtmdp() -> None:
@@ -67,3 +133,81 @@ def test_derive_seed_is_pinned() -> None:
     )
     with pytest.raises(ValueError, match="-1"):
         derive_seed(-1, "train")
+
+
+def test_derive_seed_uses_every_index_in_order() -> None:
+    # the eval stream has two indices (evaluation, episode): each one, and their order, counts
+    seeds = {derive_seed(3, "eval", i, j) for i in range(3) for j in range(3)}
+    assert len(seeds) == 9
+    eval_entropy = [3, zlib.crc32(b"eval"), 2, 1]
+    assert derive_seed(3, "eval", 2, 1) == int(
+        np.random.SeedSequence(eval_entropy).generate_state(1)[0]
+    )
+
+
+CUSTOM = "tests.envs.custom_env:CustomBox-v0"
+
+
+def test_module_id_imports_the_module_that_registers_the_env(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # as if the module had never been imported (pytest's doctest collection may have)
+    monkeypatch.delitem(sys.modules, "tests.envs.custom_env", raising=False)
+    monkeypatch.delitem(gym.registry, "CustomBox-v0", raising=False)
+    check_env_id(CUSTOM)
+    assert "CustomBox-v0" in gym.registry
+    env = make_env(EnvConfig(id=CUSTOM, real_time=False))
+    assert env.spec is not None
+    assert env.spec.max_episode_steps == 50
+    assert env_action_space(env) == spaces.Box(
+        np.array([0.0, -2.0], np.float32), np.array([4.0, 1.0], np.float32)
+    )
+
+
+def test_module_id_errors_are_one_line() -> None:
+    with pytest.raises(EnvError, match=r"cannot import module 'no_such_module' .*PYTHONPATH"):
+        check_env_id("no_such_module:Env-v0")
+    with pytest.raises(EnvError, match=r"'tests.envs.custom_env:CustomBx-v0'.*"
+                       r"did you mean tests.envs.custom_env:CustomBox-v0"):  # fmt: skip
+        check_env_id("tests.envs.custom_env:CustomBx-v0")
+
+
+def test_env_kwargs_reach_the_constructor() -> None:
+    config = EnvConfig(id=CUSTOM, real_time=False, env_kwargs={"high": [5.0, 3.0]})
+    env = make_env(config)
+    original = env_action_space(env)
+    assert original is not None
+    np.testing.assert_array_equal(original.low, [0.0, -2.0])
+    np.testing.assert_array_equal(original.high, [5.0, 3.0])
+    env.reset(seed=0)
+    obs, *_ = env.step(np.array([1.0, 1.0], np.float32))
+    np.testing.assert_array_equal(obs, [5.0, 3.0])  # the upper bound that env_kwargs set
+    assert config == EnvConfig(id=CUSTOM, real_time=False, env_kwargs={"high": [5.0, 3.0]})
+    assert dataclasses.asdict(config)["env_kwargs"] == {"high": [5.0, 3.0]}
+
+
+def test_bad_env_kwargs_are_one_line_errors() -> None:
+    with pytest.raises(EnvError, match=r"'Pendulum-v1' takes no keyword argument 'colour'"):
+        make_env(EnvConfig(env_kwargs={"g": 9.81, "colour": "red"}))
+    with pytest.raises(EnvError, match=r"must be a JSON object.*got \[1, 2\]"):
+        EnvConfig(env_kwargs=[1, 2])  # type: ignore[arg-type]
+    with pytest.raises(EnvError, match=r"set max_episode_steps itself"):
+        EnvConfig(env_kwargs={"max_episode_steps": 5})
+    with pytest.raises(EnvError, match=r"JSON values only"):
+        EnvConfig(env_kwargs={"g": object()})
+
+
+def test_env_action_space_is_the_box_inside_rescale_action() -> None:
+    real_time = make_env(EnvConfig(id=CUSTOM))
+    original = env_action_space(real_time)
+    assert original == spaces.Box(
+        np.array([0.0, -2.0], np.float32), np.array([4.0, 1.0], np.float32)
+    )
+    assert env_action_space(gym.make("Pendulum-v1")) is None  # no RescaleAction
+    # a wrapper outside RescaleAction changed the action space: [-1, 1] is not what it maps
+    outer = gym.wrappers.RescaleAction(real_time, np.float32(0.0), np.float32(1.0))
+    assert env_action_space(outer) == real_time.action_space
+    clipped = gym.wrappers.ClipAction(
+        gym.wrappers.RescaleAction(gym.make("Pendulum-v1"), np.float32(-1.0), np.float32(1.0))
+    )
+    assert env_action_space(clipped) is None

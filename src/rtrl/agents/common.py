@@ -22,8 +22,10 @@ from torch import nn
 from rtrl.agents.config import config_to_dict
 from rtrl.agents.wrapping import find_layout
 from rtrl.buffers.batch import Batch, Observation
+from rtrl.envs.make import env_action_space
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
+from rtrl.nn.numpy_policy import ActionBounds
 from rtrl.wrappers.layout import ObservationLayout
 
 AgentT = TypeVar("AgentT", bound="OffPolicyAgent")
@@ -119,9 +121,11 @@ class OffPolicyAgent:
         self.action_dim = box_action_dim(action_space, self.name)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(derive_seed(seed, "sampling"))
+        # The env's own action bounds, for exported policies (from_env sets them).
+        self.action_bounds: ActionBounds | None = None
         self._acting: NumpyPolicy | None = None
         self._noise = torch.empty(self.action_dim)  # acting noise, drawn in place (CPU path)
-        # One scalar value normaliser per agent (DESIGN.md "Pop-Art"), identity without it.
+        # One scalar value normaliser per agent (docs/design.md, "Pop-Art"), identity without it.
         normalizer = PopArt(config.pop_art_beta) if config.pop_art else IdentityNormalizer()
         self.popart: PopArt | IdentityNormalizer = normalizer.to(self.device)
         self.popart_target = target_copy(self.popart)
@@ -151,9 +155,13 @@ class OffPolicyAgent:
                 "keep RealTimeMDP outermost and put observation wrappers inside it, e.g. "
                 "RealTimeMDP(NormalizeObservation(env))"
             )
-        return cls(
+        agent = cls(
             config, env.observation_space, env.action_space, found.layout, device=device, seed=seed
         )
+        original = env_action_space(env)  # the bounds make_env's RescaleAction maps onto
+        if original is not None:
+            agent.action_bounds = ActionBounds(original.low.copy(), original.high.copy())
+        return agent
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on ``batch``; returns detached 0-d ``train/...`` metrics."""
@@ -214,6 +222,9 @@ class OffPolicyAgent:
     def numpy_policy(self, *, seed: int | None = None) -> NumpyPolicy:
         """A torch-free copy of the acting policy; ``.save(path)`` exports it to ``.npz``.
 
+        It knows the env's action bounds (``act_env``) when the agent was built with
+        :meth:`from_env` on an env with a ``RescaleAction`` (every :func:`make_env` env).
+
         Args:
             seed: seed of the copy's own noise generator (stochastic actions).
         """
@@ -229,7 +240,7 @@ class OffPolicyAgent:
             "action_dim": self.action_dim,
             "layout": None if self.layout is None else self.layout.to_dict(),
         }
-        return NumpyPolicy(layers, seed=seed, metadata=metadata)
+        return NumpyPolicy(layers, seed=seed, metadata=metadata, action_bounds=self.action_bounds)
 
     def _acting_policy(self) -> NumpyPolicy:
         """A :class:`NumpyPolicy` on views of the actor's parameters (built on first use).

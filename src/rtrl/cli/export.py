@@ -15,11 +15,19 @@ def add_parser(commands: Any) -> None:
             "Export the policy of RUN_DIR's latest checkpoint to an .npz file. Load it with "
             "rtrl.nn.NumpyPolicy.load(FILE) (imports numpy only) and call .act(obs, "
             "deterministic=True): one observation of the run's env (real-time runs: s ⊕ a) "
-            "to one action in [-1, 1] (rescale to the env's bounds)."
+            "to one action in [-1, 1], the action a real-time observation carries; "
+            ".to_env_action(action) (or .act_env(obs, ...)) rescales it to the env's own "
+            "action bounds, which the file records, as the training env did."
         ),
     )
     parser.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a folder of rtrl train")
-    parser.add_argument("--out", type=Path, default=None, help="output file [RUN_DIR/policy.npz]")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="output file [default: RUN_DIR/policy.npz]",
+    )
     parser.set_defaults(run=run)
 
 
@@ -36,4 +44,16 @@ def run(args: argparse.Namespace) -> int:
     except OSError as error:
         raise RunDirError(f"cannot write {str(out)!r}: {error}") from None
     print(f"{spec.agent} policy at step {step} -> {out} ({out.stat().st_size} bytes)")
+    if policy.action_bounds is not None:
+        print(
+            f"act() gives actions in [-1, 1]; act_env() in the env's bounds {bounds_text(policy)}"
+        )
     return 0
+
+
+def bounds_text(policy: Any) -> str:
+    """The policy's env action bounds, short: ``[-2.0, 2.0]`` when every component shares them."""
+    low, high = (bound.tolist() for bound in policy.action_bounds)
+    if len(set(low)) == 1 and len(set(high)) == 1:
+        return f"[{low[0]}, {high[0]}]" + (f" (each of {len(low)})" if len(low) > 1 else "")
+    return f"low {low}, high {high}"

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
-from rtrl.envs.make import EnvConfig, EnvError, check_env_id, make_env
+from rtrl.envs.make import EnvConfig, EnvError, check_env_id, env_action_space, make_env
+from rtrl.envs.quiet import MujocoWarning
 from rtrl.envs.seeding import derive_seed
 
-__all__ = ["EnvConfig", "EnvError", "check_env_id", "derive_seed", "make_env"]
+__all__ = [
+    "EnvConfig",
+    "EnvError",
+    "MujocoWarning",
+    "check_env_id",
+    "derive_seed",
+    "env_action_space",
+    "make_env",
+]

@@ -2,24 +2,39 @@
 
 The wrapper stack (innermost first) is fixed, so that agents always see the same thing:
 
-1. ``gymnasium.make(id)`` with the env's own time limit (or ``max_episode_steps``);
-2. observations cast to float32 (``DtypeObservation``);
-3. actions rescaled to ``[-1, 1]`` (``RescaleAction``), matching the tanh policy;
+1. ``gymnasium.make(id, **env_kwargs)`` with the env's own time limit (or
+   ``max_episode_steps``);
+2. observations cast to float32 (``DtypeObservation``; :mod:`rtrl.envs.quiet` drops the
+   cast's precision warnings and MuJoCo's known-harmless one);
+3. actions rescaled to ``[-1, 1]`` (``RescaleAction``), matching the tanh policy; the
+   env's own bounds stay readable with :func:`env_action_space`;
 4. ``RealTimeMDP`` outermost when ``real_time`` (paper Def. 4), so the stored action is the
    rescaled one and its initial value is the centre of the action space, i.e. zero.
+
+Custom envs use Gymnasium's ``"module:EnvName-v0"`` ids: ``module`` is imported first (it
+registers ``EnvName-v0``), as ``gymnasium.make`` does.
 """
 
 from __future__ import annotations
 
 import difflib
+import importlib
+import json
+import re
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import DtypeObservation, RescaleAction
 
+from rtrl.envs.quiet import quiet_float32_cast, quiet_mujoco_warnings
 from rtrl.wrappers import RealTimeMDP
+
+
+class EnvError(ValueError):
+    """A user-facing problem with the requested environment (one clear line)."""
 
 
 @dataclass(frozen=True)
@@ -27,7 +42,8 @@ class EnvConfig:
     """Which environment to build and in which interaction setting."""
 
     id: str = "Pendulum-v1"
-    """Any registered Gymnasium id with a continuous (Box) action space, MuJoCo included."""
+    """Any registered Gymnasium id with a continuous (Box) action space, MuJoCo included;
+    "module:EnvName-v0" imports module (which registers EnvName-v0) first."""
 
     real_time: bool = True
     """Wrap in RealTimeMDP (the action chosen at step t is applied at t+1)."""
@@ -35,17 +51,45 @@ class EnvConfig:
     max_episode_steps: int | None = None
     """Time limit per episode; None keeps the env's registered limit."""
 
+    env_kwargs: dict[str, Any] | None = None
+    """Keyword arguments of the env's constructor, as a JSON object (e.g. {"continuous": true}
+    for CarRacing-v3); None passes none."""
 
-class EnvError(ValueError):
-    """A user-facing problem with the requested environment (one clear line)."""
+    def __post_init__(self) -> None:
+        kwargs = self.env_kwargs
+        if kwargs is None:
+            return
+        if not isinstance(kwargs, dict) or not all(isinstance(k, str) for k in kwargs):
+            raise EnvError(f"env_kwargs must be a JSON object of keyword arguments, got {kwargs!r}")
+        if "max_episode_steps" in kwargs:
+            raise EnvError("set max_episode_steps itself, not in env_kwargs")
+        try:  # config.json stores them
+            json.dumps(kwargs)
+        except (TypeError, ValueError) as error:
+            raise EnvError(f"env_kwargs must hold JSON values only: {error}") from None
 
 
 def check_env_id(env_id: str) -> None:
-    """Raise :class:`EnvError` with close matches when ``env_id`` is not registered."""
-    if env_id in gym.registry:
+    """Raise :class:`EnvError` unless ``env_id`` names a registered env.
+
+    A ``"module:EnvName-v0"`` id imports ``module`` first, as ``gymnasium.make`` does, then
+    checks ``EnvName-v0``. Close matches are suggested for an unknown name.
+    """
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as error:
+            missing = error.name is not None and f"{module}.".startswith(f"{error.name}.")
+            hint = "; is its folder on PYTHONPATH?" if missing else ""
+            raise EnvError(
+                f"cannot import module {module!r} of env id {env_id!r}: {error}{hint}"
+            ) from None
+    if name in gym.registry:
         return
-    close = difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.6)
-    hint = f"; did you mean {', '.join(close)}?" if close else ""
+    prefix = f"{module}:" if module else ""
+    close = difflib.get_close_matches(name, list(gym.registry), n=3, cutoff=0.6)
+    hint = f"; did you mean {', '.join(prefix + c for c in close)}?" if close else ""
     raise EnvError(f"unknown Gymnasium env id {env_id!r}{hint}")
 
 
@@ -55,15 +99,14 @@ def make_env(config: EnvConfig) -> gym.Env:
     Seeding is per episode, by the caller: ``env.reset(seed=derive_seed(...))``.
 
     Raises:
-        EnvError: unknown id, or an action space that is not a bounded ``Box``.
+        EnvError: unknown id, a module that cannot be imported, ``env_kwargs`` that the
+            env's constructor refuses, or an action space that is not a bounded ``Box``.
     """
     check_env_id(config.id)
     if config.max_episode_steps is not None and config.max_episode_steps <= 0:
         raise EnvError(f"max_episode_steps must be positive, got {config.max_episode_steps!r}")
-    try:
-        env = gym.make(config.id, max_episode_steps=config.max_episode_steps)
-    except gym.error.DependencyNotInstalled as error:
-        raise EnvError(f"cannot build {config.id!r}: {error}") from None
+    quiet_mujoco_warnings()  # before gym.make: MuJoCo warns while it compiles the model
+    env = _gym_make(config)
     action_space = env.action_space
     if not isinstance(action_space, spaces.Box):
         env.close()
@@ -75,8 +118,45 @@ def make_env(config: EnvConfig) -> gym.Env:
         env.close()
         raise EnvError(f"{config.id!r} has an unbounded action space {action_space}")
     if isinstance(env.observation_space, spaces.Box):
-        env = DtypeObservation(env, np.float32)
+        with quiet_float32_cast():  # float64 bounds lose precision: the cast is the point
+            env = DtypeObservation(env, np.float32)
     env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
     if config.real_time:
         env = RealTimeMDP(env)
     return env
+
+
+def _gym_make(config: EnvConfig) -> gym.Env:
+    """``gymnasium.make`` with the config's time limit and kwargs; ``EnvError`` if it fails."""
+    kwargs = config.env_kwargs or {}
+    try:
+        return gym.make(config.id, max_episode_steps=config.max_episode_steps, **kwargs)
+    except gym.error.DependencyNotInstalled as error:
+        raise EnvError(f"cannot build {config.id!r}: {error}") from None
+    except TypeError as error:
+        if not kwargs:  # a bug in the env itself: keep its traceback
+            raise
+        unexpected = re.search(r"unexpected keyword argument '(\w+)'", str(error))
+        if unexpected:
+            raise EnvError(
+                f"{config.id!r} takes no keyword argument {unexpected[1]!r} (env_kwargs {kwargs})"
+            ) from None
+        raise EnvError(f"cannot build {config.id!r} with env_kwargs {kwargs}: {error}") from None
+
+
+def env_action_space(env: gym.Env[Any, Any]) -> spaces.Box | None:
+    """The action space that ``env``'s ``[-1, 1]`` actions are rescaled to, if known.
+
+    That is the space inside the outermost ``RescaleAction`` (the env's own bounds, for an
+    env of :func:`make_env`), provided that no wrapper outside it changes the action
+    space; ``None`` otherwise.
+    """
+    current = env
+    while isinstance(current, gym.Wrapper):
+        if current.action_space != env.action_space:
+            return None
+        if isinstance(current, RescaleAction):
+            inner = current.env.action_space
+            return inner if isinstance(inner, spaces.Box) else None
+        current = current.env
+    return None
