@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -86,3 +87,118 @@ def test_help_lists_flags_with_docs() -> None:
     for flag in ("--env", "--steps", "--seed", "--start-training", "--real-time", "--beta"):
         assert flag in result.stdout
     assert "Total env steps" in result.stdout
+
+
+def test_unavailable_and_invalid_devices(tmp_path: Path) -> None:
+    import torch
+
+    out = tmp_path / "r"
+    assert_one_line_error(run_rtrl("train", "sac", "--device", "tpu", "--out", str(out)),
+                          "--device must be a torch device", "'tpu'")  # fmt: skip
+    if not torch.cuda.is_available():
+        result = run_rtrl("train", "sac", "--device", "cuda", "--out", str(out))
+        assert_one_line_error(result, "device 'cuda' is not available", "--device cpu")
+    result = run_rtrl("train", "sac", "--device", "cuda:64", "--out", str(out))
+    assert_one_line_error(result, "device 'cuda:64' is not available")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [
+        ["--env", "Pendulum-v9"],
+        ["--env", "CartPole-v1"],
+        ["--buffer-capacity", str(10**15)],
+        ["--device", "cuda:64"],
+    ],
+    ids=["unknown-env", "discrete", "buffer-too-big", "no-such-device"],
+)
+def test_a_rejected_run_leaves_no_run_folder(tmp_path: Path, flags: list[str]) -> None:
+    out = tmp_path / "run"
+    assert_one_line_error(run_rtrl("train", "sac", *flags, "--out", str(out)))
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["train", "eval", "export"])
+def test_a_config_json_of_the_wrong_type(tmp_path: Path, command: str) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text("[1, 2, 3]")
+    args = ["sac", *TINY, "--out", str(run_dir)] if command == "train" else [str(run_dir)]
+    result = run_rtrl(command, *args)
+    assert_one_line_error(result, "config.json", "holds a JSON array")
+    assert len(result.stderr.splitlines()) == 1
+
+
+def test_a_config_json_with_sections_of_the_wrong_type(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    config = {"agent": "sac", "env": {}, "agent_config": 5, "train": {}}
+    (run_dir / "config.json").write_text(json.dumps(config))
+    (run_dir / "checkpoint" / "step-0000000001").mkdir(parents=True)
+    (run_dir / "checkpoint" / "step-0000000001" / "state.pt").write_bytes(b"")
+    assert_one_line_error(run_rtrl("eval", str(run_dir)), "agent_config", "JSON object")
+    assert_one_line_error(run_rtrl("train", "--resume", str(run_dir)), "agent_config")
+
+
+@pytest.mark.parametrize("flag", ["--out", "--markdown"])
+def test_plot_to_an_unwritable_path(tmp_path: Path, flag: str) -> None:
+    run_dir = tmp_path / "run"
+    assert run_rtrl("train", "sac", *TINY, "--steps", "400", "--out", str(run_dir)).returncode == 0
+    result = run_rtrl("plot", f"SAC={run_dir}", flag, "/proc/x.png")
+    assert_one_line_error(result, f"{flag}: cannot write '/proc/x.png'")
+    assert len(result.stderr.splitlines()) == 1
+
+
+def test_an_unknown_flag_is_answered_by_its_subcommand_with_close_matches() -> None:
+    result = run_rtrl("train", "sac", "--lrr", "1")
+    assert result.returncode == 2
+    assert result.stderr == (
+        "rtrl train sac: error: unrecognized argument --lrr; did you mean --lr?\n"
+    )
+    result = run_rtrl("eval", "runs/x", "--episods", "3", "--bogus")
+    assert result.stderr == (
+        "rtrl eval: error: unrecognized arguments --episods, --bogus; did you mean --episodes?\n"
+    )
+    result = run_rtrl("train", "rtac", "--zzzz")
+    assert result.stderr == (
+        "rtrl train rtac: error: unrecognized argument --zzzz (see rtrl train rtac --help)\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--eval-every", "0"], "--eval-every must be a positive integer, got 0"),
+        (["--start-training", "-1"], "--start-training must be an integer >= 0, got -1"),
+        (["--threads", "-2"], "--threads must be an integer >= 0"),
+        (["--warmup", "policy", "--seed", "-3"], "--seed must be an integer >= 0, got -3"),
+        (["--batch-size", "0"], "--batch-size"),
+        (["--env-kwargs", '{"max_episode_steps": 5}'], "--max-episode-steps"),
+    ],
+)
+def test_validation_errors_name_the_flag(tmp_path: Path, flags: list[str], message: str) -> None:
+    result = run_rtrl("train", "sac", *flags, "--out", str(tmp_path / "r"))
+    assert_one_line_error(result, message)
+    assert "_" not in result.stderr.split(": error: ", 1)[1].split(" ")[0]
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", "{not json"])
+def test_env_kwargs_must_be_a_json_object(tmp_path: Path, text: str) -> None:
+    result = run_rtrl("train", "sac", "--env-kwargs", text, "--out", str(tmp_path / "r"))
+    assert_one_line_error(result, "rtrl train sac: error: argument --env-kwargs: ")
+    assert len(result.stderr.splitlines()) == 1
+
+
+def test_start_training_beyond_steps_warns(tmp_path: Path) -> None:
+    flags = [*TINY, "--out", str(tmp_path / "r"), "--steps", "300"]
+    result = run_rtrl("train", "sac", *flags, "--start-training", "50000")
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.splitlines()[0] == (
+        "warning: --start-training 50000 > --steps 300: no update will run"
+    )
+    rows = (tmp_path / "r" / "metrics.csv").read_text()
+    assert "loss_critic" in rows.splitlines()[0]
+    assert all(row.split(",")[6] == "" for row in rows.splitlines()[1:])  # no loss logged
+    quiet = run_rtrl("train", "sac", *TINY, "--steps", "300", "--out", str(tmp_path / "q"))
+    assert "warning" not in quiet.stderr

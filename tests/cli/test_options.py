@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 
-from rtrl.cli.options import add_config_flags, explicit_fields, field_docs
+from rtrl.cli.options import add_config_flags, explicit_fields, field_docs, with_flag_names
 
 
 @dataclass(frozen=True)
@@ -77,3 +79,39 @@ def test_wrong_type_is_an_argparse_error() -> None:
     parser, _ = parser_with_flags()
     with pytest.raises(argparse.ArgumentError, match="invalid float value: 'fast'"):
         parser.parse_args(["--rate", "fast"])
+
+
+@dataclass(frozen=True)
+class WithDicts:
+    kwargs: dict[str, Any] | None = None
+    """Constructor arguments."""
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Always a dict."""
+    batch_size: int = 2
+    """A size."""
+
+
+def test_dict_fields_take_a_json_object() -> None:
+    parser = argparse.ArgumentParser(exit_on_error=False)
+    owners = add_config_flags(parser, [("d", WithDicts)])
+    args = parser.parse_args(["--kwargs", '{"continuous": true, "n": [1, 2]}', "--options", "{}"])
+    assert explicit_fields(args, owners, "d") == {
+        "kwargs": {"continuous": True, "n": [1, 2]},
+        "options": {},
+    }
+    assert explicit_fields(parser.parse_args(["--kwargs", "none"]), owners, "d") == {"kwargs": None}
+    for text, error in [("[1, 2]", "expected a JSON object"), ("{nope", "invalid JSON")]:
+        with pytest.raises(argparse.ArgumentError, match=f"argument --kwargs: {error}"):
+            parser.parse_args(["--kwargs", text])
+
+
+def test_validation_messages_name_flags() -> None:
+    assert with_flag_names("batch_size must be a positive integer, got 0", WithDicts) == (
+        "--batch-size must be a positive integer, got 0"
+    )
+    assert with_flag_names("invalid WithDicts: kwargs={}; options must be set", WithDicts) == (
+        "invalid WithDicts: --kwargs={}; --options must be set"
+    )
+    # a one-word field name that is not the subject of the message stays a word
+    assert with_flag_names("the options of the env", WithDicts) == "the options of the env"
+    assert with_flag_names("id must be set", First) == "--id must be set"

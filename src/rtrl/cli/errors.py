@@ -7,11 +7,17 @@ from contextlib import contextmanager
 
 
 class UserError(Exception):
-    """An error to report as one line on stderr."""
+    """An error to report as one line on stderr.
 
-    def __init__(self, message: str, status: int = 2):
+    Args:
+        message: the line, without the ``rtrl COMMAND: error:`` prefix.
+        status: the exit status.
+        label: the word before the message (``error``); empty for a plain report.
+    """
+
+    def __init__(self, message: str, status: int = 2, label: str = "error"):
         super().__init__(message)
-        self.status = status
+        self.status, self.label = status, label
 
 
 @contextmanager
@@ -19,7 +25,8 @@ def user_errors() -> Iterator[None]:
     """Turn rtrl's user-facing exceptions into :class:`UserError`."""
     from rtrl.envs import EnvError
     from rtrl.training.checkpoint import CheckpointError
-    from rtrl.training.loop import TrainingDiverged
+    from rtrl.training.config import DeviceError
+    from rtrl.training.loop import StoppedNow, TrainingDiverged
     from rtrl.training.run_dir import RunDirError
     from rtrl.training.spec import SpecError
 
@@ -27,5 +34,14 @@ def user_errors() -> Iterator[None]:
         yield
     except TrainingDiverged as error:
         raise UserError(str(error), status=3) from None
-    except (EnvError, SpecError, RunDirError, CheckpointError, MemoryError) as error:
+    except StoppedNow as stopped:  # a second Ctrl-C: as for the first, status 128 + SIGINT
+        raise UserError(str(stopped), status=130, label="") from None
+    except (
+        EnvError,
+        SpecError,
+        RunDirError,
+        CheckpointError,
+        DeviceError,
+        MemoryError,
+    ) as error:
         raise UserError(str(error)) from None

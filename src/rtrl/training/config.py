@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Literal
 
+import torch
+
 #: Fields that may change between a run and its resumption: they do not alter what the
 #: agent learns (the run length, where and how often things are written, the device).
 NON_ALGORITHMIC = frozenset(
@@ -25,7 +27,7 @@ NON_ALGORITHMIC = frozenset(
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The off-policy training loop (DESIGN.md "Configuration, runs and files")."""
+    """The off-policy training loop (docs/design.md, "Runs and files")."""
 
     seed: int = 0
     """Run seed; every other seed is derived from it (see rtrl.envs.seeding)."""
@@ -68,13 +70,15 @@ class TrainConfig:
     """Resume even if the algorithmic config differs from the run folder's."""
 
     progress: bool = True
-    """Show a progress bar on a terminal (never when output is not a terminal)."""
+    """Show progress on stderr: a bar with the time left on a terminal, else a log line
+    every 30 s (step, steps/s, last eval return, ETA)."""
 
     threads: int = 0
-    """CPU threads for torch (0: torch's default, one per core). 1 is faster when another
-    busy process shares the cores; a resumed run reproduces exactly with the same count."""
+    """CPU threads of the updates; 0 (default): chosen by timing, and re-chosen when
+    neighbours come and go (rtrl.training.threads). No result depends on it."""
 
     def __post_init__(self) -> None:
+        """Validate every field; the ``ValueError`` names the field and its valid values."""
         positive = (
             "steps",
             "updates_per_step",
@@ -85,19 +89,61 @@ class TrainConfig:
             "checkpoint_every",
         )
         for name in positive:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 0:
-            raise ValueError(f"threads must be >= 0 (0: torch's default), got {self.threads!r}")
-        if not isinstance(self.start_training, int) or self.start_training < 0:
-            raise ValueError(f"start_training must be >= 0, got {self.start_training!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+            _check_int(name, getattr(self, name), 1, "a positive integer")
+        _check_int("threads", self.threads, 0, "an integer >= 0 (0: chosen by timing)")
+        _check_int("start_training", self.start_training, 0, "an integer >= 0")
+        _check_int("seed", self.seed, 0, "an integer >= 0")
         if self.warmup not in ("policy", "uniform"):
             raise ValueError(f"warmup must be 'policy' or 'uniform', got {self.warmup!r}")
+        check_device_name(self.device)
 
     @classmethod
     def field_names(cls) -> list[str]:
         """Names of all fields, in declaration order."""
         return [f.name for f in fields(cls)]
+
+
+def _check_int(name: str, value: object, minimum: int, valid: str) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"{name} must be {valid}, got {value!r}")
+
+
+class DeviceError(ValueError):
+    """A torch device that this machine or this torch build does not have (one line)."""
+
+
+def check_device_name(device: object) -> None:
+    """Raise ``ValueError`` unless ``device`` is a torch device string (``cpu``, ``cuda:1``)."""
+    try:
+        torch.device(device)  # type: ignore[call-overload]
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device must be a torch device such as cpu, cuda or cuda:1, got {device!r}"
+        ) from None
+
+
+def check_device(device: str) -> None:
+    """Raise :class:`DeviceError` unless tensors can be put on ``device`` here."""
+    check_device_name(device)
+    parsed = torch.device(device)
+    if parsed.type == "cpu":
+        return
+    if parsed.type == "cuda":
+        if not torch.cuda.is_available():
+            reason = (
+                "this torch was built without CUDA"
+                if torch.version.cuda is None
+                else ("no CUDA device is visible")
+            )
+            raise DeviceError(f"device {device!r} is not available: {reason}; use --device cpu")
+        count = torch.cuda.device_count()
+        if parsed.index is not None and parsed.index >= count:
+            raise DeviceError(
+                f"device {device!r} is not available: this machine has {count} CUDA "
+                f"device(s), cuda:0 to cuda:{count - 1}"
+            )
+        return
+    backend = getattr(torch, parsed.type, None)  # torch.mps, torch.xpu, ...
+    available = getattr(backend, "is_available", None)
+    if available is None or not available():
+        raise DeviceError(f"device {device!r} is not available here; use --device cpu")

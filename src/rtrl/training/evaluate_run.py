@@ -22,8 +22,8 @@ class RunAgent(NamedTuple):
     """Env steps of the checkpoint."""
 
 
-def load_run_agent(folder: Path) -> RunAgent:
-    """Rebuild the agent of run folder ``folder`` from its latest checkpoint (on the CPU)."""
+def load_run_agent(folder: Path, device: str = "cpu") -> RunAgent:
+    """Rebuild the agent of run folder ``folder`` from its latest checkpoint, on ``device``."""
     run_dir = RunDir(folder)
     config = run_dir.read_config()
     if config is None:
@@ -34,9 +34,9 @@ def load_run_agent(folder: Path) -> RunAgent:
     try:
         spec = RunSpec.from_dict(config)
     except (KeyError, TypeError, ValueError) as error:
-        raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error!r}") from None
+        raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error}") from None
     env = make_env(spec.env)
-    agent = AGENTS[spec.agent][0].from_env(spec.agent_config, env, device="cpu", seed=0)
+    agent = AGENTS[spec.agent][0].from_env(spec.agent_config, env, device=device, seed=0)
     env.close()
     state = load_state(checkpoint)
     try:
@@ -46,9 +46,15 @@ def load_run_agent(folder: Path) -> RunAgent:
     return RunAgent(spec, agent, int(state["loop"]["step"]))
 
 
-def evaluate_run(folder: Path, episodes: int, seed: int | None = None) -> dict[str, Any]:
-    """Deterministic return of the run's latest checkpoint over ``episodes`` episodes."""
-    spec, agent, step = load_run_agent(folder)
+def evaluate_run(
+    folder: Path, episodes: int, seed: int | None = None, device: str = "cpu"
+) -> dict[str, Any]:
+    """Deterministic return of the run's latest checkpoint over ``episodes`` episodes.
+
+    Episode ``i`` is reset with ``derive_seed(derive_seed(s, "rtrl-eval"), "eval", 0, i)``,
+    ``s`` being ``seed`` or the run's seed: not the episodes of the run's own evaluations.
+    """
+    spec, agent, step = load_run_agent(folder, device)
     env = make_env(spec.env)
     run_seed = spec.train.seed if seed is None else seed
     # A stream of its own, so these episodes differ from the ones logged during training.

@@ -43,6 +43,7 @@ from rtrl.nn.runtime import keep_freed_memory
 from rtrl.training.checkpoint import (
     BUFFER_FILE,
     CheckpointError,
+    checkpoint_step,
     latest_checkpoint,
     load_state,
     save_checkpoint,
@@ -54,7 +55,7 @@ from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences, write_json_atomic
-from rtrl.training.spec import AGENTS, RunSpec
+from rtrl.training.spec import AGENTS, RunSpec, check_buildable
 from rtrl.training.state import LoopState
 from rtrl.training.threads import FixedThreads, ThreadTuner, single_threaded_numpy
 
@@ -64,6 +65,10 @@ NAN_CHECK_EVERY = 250
 
 class TrainingDiverged(RuntimeError):
     """Non-finite observations or losses; the last good checkpoint is kept."""
+
+
+class StoppedNow(KeyboardInterrupt):
+    """A second SIGINT/SIGTERM stopped the run at once; the message says where it resumes."""
 
 
 class ReplayWarning(UserWarning):
@@ -82,6 +87,7 @@ class RunResult:
 
 def train(spec: RunSpec) -> RunResult:
     """Train (or resume) the run ``spec`` in its run folder; see the module docstring."""
+    check_buildable(spec)  # before the folder exists: a run that cannot start leaves none
     run_dir = RunDir(spec.run_dir)
     run_dir.create()
     lock = run_dir.lock()
@@ -154,7 +160,10 @@ class Trainer:
         self.run_dir.finished.unlink(missing_ok=True)
         self._restore()
         self.run_dir.write_config(self.spec.to_dict())
-        progress = Progress(self.config.steps, self.config.progress)
+        progress = Progress(self.config.steps, self.config.progress, start=self.state.step)
+        if self.state.step:
+            progress.message(f"resuming from step {self.state.step}")
+        self._progress = progress  # for the signal handler's acknowledgement
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             status = self._loop(progress)
@@ -226,8 +235,17 @@ class Trainer:
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if self._stop_signal is not None:  # a second signal stops at once
-            raise KeyboardInterrupt
+            latest = latest_checkpoint(self.run_dir.checkpoint)
+            then = (
+                f"resumes from step {checkpoint_step(latest)}" if latest else "starts from scratch"
+            )
+            raise StoppedNow(
+                f"stopped at step {self.state.step} without a checkpoint; the run {then}"
+            )
         self._stop_signal = signum
+        when = "after this step" if self.state.replayable else "at the end of this episode"
+        again = "Ctrl-C again" if signum == signal.SIGINT else "a second signal"
+        self._progress.message(f"stopping {when}; {again} to stop now")
 
     def _loop(self, progress: Progress) -> str:
         try:

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 CONFIG_FILE = "config.json"
+_JSON_TYPES = {list: "array", str: "string", int: "number", float: "number", bool: "true/false"}
 
 
 class RunDirError(RuntimeError):
@@ -95,9 +96,15 @@ class RunDir:
         if not self.config.exists():
             return None
         try:
-            return dict(json.loads(self.config.read_text()))
-        except (OSError, json.JSONDecodeError) as error:
+            config = json.loads(self.config.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
             raise RunDirError(f"unreadable {str(self.config)!r}: {error}") from None
+        if not isinstance(config, dict):
+            raise RunDirError(
+                f"{str(self.config)!r} holds a JSON {_JSON_TYPES.get(type(config), 'value')}, "
+                "not the object rtrl train writes (restore it or choose another folder)"
+            )
+        return config
 
     def write_config(self, config: dict[str, Any]) -> None:
         """Write config.json (atomically) and versions.json beside it."""

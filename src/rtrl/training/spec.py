@@ -9,8 +9,10 @@ from typing import Any
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.agents.config import config_to_dict
-from rtrl.envs import EnvConfig
-from rtrl.training.config import TrainConfig
+from rtrl.buffers import ReplayBuffer
+from rtrl.buffers.specs import check_fits_in_memory
+from rtrl.envs import EnvConfig, make_env
+from rtrl.training.config import TrainConfig, check_device
 from rtrl.training.run_dir import default_run_dir
 
 #: Agent name -> (agent class, config class).
@@ -61,11 +63,27 @@ class RunSpec:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> RunSpec:
-        """Inverse of :meth:`to_dict` (e.g. a run folder's config.json)."""
+    def from_dict(cls, data: Any) -> RunSpec:
+        """Inverse of :meth:`to_dict` (e.g. a run folder's config.json).
+
+        Raises:
+            SpecError: ``data`` is not shaped like :meth:`to_dict`'s output.
+            TypeError, ValueError: a section has unknown fields or invalid values.
+        """
+        if not isinstance(data, dict):
+            raise SpecError(f"a run config is a JSON object, not {type(data).__name__}")
+        missing = [key for key in ("agent", "env", "agent_config", "train") if key not in data]
+        if missing:
+            raise SpecError(
+                f"a run config has the keys agent, env, agent_config and train; "
+                f"missing: {', '.join(missing)}"
+            )
         agent = data["agent"]
-        if agent not in AGENTS:
+        if not isinstance(agent, str) or agent not in AGENTS:
             raise SpecError(f"unknown agent {agent!r}; choose one of {sorted(AGENTS)}")
+        for key in ("env", "agent_config", "train"):
+            if not isinstance(data[key], dict):
+                raise SpecError(f"{key} of a run config is a JSON object, not {data[key]!r}")
         config_class = AGENTS[agent][1]
         fields = {
             k: tuple(v) if isinstance(v, list) else v for k, v in data["agent_config"].items()
@@ -73,3 +91,25 @@ class RunSpec:
         return cls(
             agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
         )
+
+
+def check_buildable(spec: RunSpec) -> None:
+    """Build ``spec``'s env and agent and size its replay buffer, without a run folder.
+
+    :func:`rtrl.training.loop.train` calls this before it creates the folder, so that a run
+    that cannot start leaves nothing behind.
+
+    Raises:
+        DeviceError: the device is not available here.
+        EnvError: the env cannot be built (unknown id, discrete actions, ...).
+        InsufficientMemoryError: the replay buffer would not fit in memory.
+    """
+    check_device(spec.train.device)
+    env = make_env(spec.env)
+    try:
+        agent_class = AGENTS[spec.agent][0]
+        agent_class.from_env(spec.agent_config, env, device=spec.train.device, seed=0)
+        per_transition = ReplayBuffer.estimate_bytes(env.observation_space, env.action_space, 1)
+        check_fits_in_memory(spec.train.buffer_capacity, per_transition)
+    finally:
+        env.close()
