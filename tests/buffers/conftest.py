@@ -1,8 +1,9 @@
 """Fixtures for the replay-memory tests: small spaces and buffers of identifiable transitions.
 
 Transition ``i`` has ``obs = [i, i, i]``, ``next_obs = obs + 0.5``, ``action = [i, -i]``,
-``reward = 10 i``, ``terminated = i % 3 == 0`` and ``truncated = i % 3 == 1``, so every
-sampled row can be traced back to the one ``add`` it came from.
+``reward = 10 i + 0.25`` (not an integer, so a rounded reward shows), ``terminated = i % 3 == 0``
+and ``truncated = i % 3 == 1``, so every sampled row can be traced back to the one ``add`` it
+came from.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def add_identifiable(buffer: ReplayBuffer, ids: range) -> None:
     """Adds transition ``i`` (see the module docstring) for each ``i`` in ``ids``."""
     for i in ids:
         obs = np.full(3, i, np.float32)
-        buffer.add(obs, np.array([i, -i]), 10.0 * i, obs + 0.5, i % 3 == 0, i % 3 == 1)
+        buffer.add(obs, np.array([i, -i]), 10.0 * i + 0.25, obs + 0.5, i % 3 == 0, i % 3 == 1)
 
 
 @pytest.fixture
@@ -50,7 +51,7 @@ def ids_of_batch(batch: Batch) -> torch.Tensor:
     assert torch.equal(batch.obs, ids[:, None].expand(-1, 3))
     assert torch.equal(batch.next_obs, batch.obs + 0.5)
     assert torch.equal(batch.action, torch.stack([ids, -ids], dim=1))
-    assert torch.equal(batch.reward, 10.0 * ids)
+    assert torch.equal(batch.reward, 10.0 * ids + 0.25)
     assert torch.equal(batch.terminated, (ids % 3 == 0).float())
     assert torch.equal(batch.truncated, (ids % 3 == 1).float())
     return ids

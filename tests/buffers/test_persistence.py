@@ -121,6 +121,35 @@ def test_foreign_archives_and_bad_metadata_are_refused(obs_space, action_space, 
         buffer.load(saved)
 
 
+def edit_header(path, **changes) -> None:
+    """Rewrites the JSON metadata of the archive at ``path`` with ``changes``."""
+
+    def edit(members) -> None:
+        header = json.loads(str(members["meta"][()]))
+        members["meta"] = np.array(json.dumps({**header, **changes}))
+
+    rewrite(path, edit)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"pos": 2}, "size 5 and position 2 are inconsistent"),  # not wrapped: next slot is 5
+        ({"pos": 8}, "size 5 and position 8 are inconsistent"),  # no slot 8 in capacity 8
+        ({"size": 9, "pos": 1}, "size 9 and position 1 are inconsistent"),
+        ({"format_version": 2}, r"format version 2 is not supported \(this version reads 1\)"),
+    ],
+)
+def test_inconsistent_metadata_is_refused(obs_space, action_space, fill, saved, changes, match):
+    edit_header(saved, **changes)
+    buffer = ReplayBuffer(obs_space, action_space, capacity=8)
+    fill(buffer, range(2))
+    with pytest.raises(ValueError, match=match) as error:
+        buffer.load(saved)
+    assert str(saved) in str(error.value)
+    assert len(buffer) == 2
+
+
 def test_damaged_rows_leave_the_buffer_empty(obs_space, action_space, fill, saved):
     rewrite(saved, lambda m: m.update({"1": m["1"][:2]}))  # next_obs rows cut short
     buffer = ReplayBuffer(obs_space, action_space, capacity=8)

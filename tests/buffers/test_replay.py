@@ -111,6 +111,9 @@ def test_sampling_is_uniform(obs_space, action_space, fill, ids_of):
     counts = torch.bincount(ids_of(buffer.sample(40_000)).long(), minlength=6)[2:]
     # Binomial(40 000, 1/4): std ≈ 87, so ±600 fails only for a biased sampler.
     assert torch.all((counts - 10_000).abs() < 600), counts
+    # with replacement: 4 draws from 4 slots repeat one with probability 1 − 4!/4⁴ ≈ 0.91
+    repeats = [len(set(ids_of(buffer.sample(4)).tolist())) < 4 for _ in range(20)]
+    assert sum(repeats) >= 10  # without replacement: never
 
 
 def test_add_copies_caller_arrays(action_space):
@@ -166,6 +169,7 @@ def test_actions_are_flattened(obs_space):
     [
         (np.zeros(4), np.zeros(2), r"obs has shape \(4,\), expected \(3,\)"),
         (np.zeros(3), np.zeros(3), r"action has shape \(3,\)"),
+        (np.zeros(3), np.zeros((1, 2)), r"action has shape \(1, 2\), expected \(2,\) or \(2,\)"),
         (0.0, np.zeros(2), r"obs has shape \(\), expected \(3,\)"),
     ],
 )

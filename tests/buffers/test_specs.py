@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 import torch
@@ -80,6 +82,17 @@ def test_refusal_suggests_a_capacity_that_fits(obs_space, action_space, monkeypa
 def test_unknown_available_memory_skips_the_check(obs_space, action_space, monkeypatch):
     monkeypatch.setattr(specs, "available_memory_bytes", lambda: None)
     assert len(ReplayBuffer(obs_space, action_space, capacity=10)) == 0
+
+
+def test_available_memory_is_mem_available_in_bytes(monkeypatch):
+    meminfo = "MemTotal:  8000 kB\nMemFree:  1000 kB\nMemAvailable:  3000 kB\n"
+
+    def fake_open(path, *args, **kwargs):
+        assert path == "/proc/meminfo"
+        return io.StringIO(meminfo)
+
+    monkeypatch.setattr(specs, "open", fake_open, raising=False)
+    assert available_memory_bytes() == 3000 * 1024  # MemAvailable (not MemFree), kB → bytes
 
 
 def test_available_memory_is_read_on_this_machine():

@@ -62,6 +62,9 @@ def test_members_are_initialised_independently_like_linear() -> None:
     bound = 1 / 16**0.5
     assert layer.weight.abs().max() <= bound
     assert layer.bias.abs().max() <= bound
+    # ... and fill it, as nn.Linear does: 256 uniform weights all below 0.9·bound has p ≈ 1e-6
+    assert layer.weight.abs().max() > 0.9 * bound
+    assert layer.weight.abs().mean().item() == pytest.approx(bound / 2, rel=0.15)
 
 
 def test_frozen_passes_gradient_to_input_only() -> None:
@@ -77,6 +80,22 @@ def test_frozen_passes_gradient_to_input_only() -> None:
     for p in net.parameters():
         assert p.grad is not None
         assert all(p.grad[e].abs().sum() > 0 for e in range(2))
+
+
+def test_member_layers_are_views_of_that_member() -> None:
+    torch.manual_seed(0)
+    net = EnsembleMLP(3, 4, (6, 5), 2)
+    x = torch.randn(7, 4)
+    for e in range(3):
+        layers = net.member_layers(e)
+        shapes = [(*w.shape, *b.shape) for w, b in layers]
+        assert shapes == [(4, 6, 6), (6, 5, 5), (5, 2, 2)]  # (in, out) weights, (out,) biases
+        h = x
+        for i, (w, b) in enumerate(layers):
+            h = h @ w + b
+            h = torch.relu(h) if i < len(layers) - 1 else h
+        torch.testing.assert_close(h, net(x)[e])
+        assert layers[0][0].data_ptr() == net.layers[0].weight[e].data_ptr()  # no copies
 
 
 def test_output_layer_is_last() -> None:

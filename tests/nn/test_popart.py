@@ -92,6 +92,17 @@ def test_follow_is_polyak_on_mean_square_and_std() -> None:
     assert target.std.item() == pytest.approx(0.9 * 1.0 + 0.1 * 2.0)
 
 
+def test_metrics_name_mu_and_sigma_and_stay_valid_after_updates() -> None:
+    popart = PopArt()
+    popart.update_(torch.tensor([2.0, 6.0]))  # mean 4, std 2
+    metrics = popart.metrics()
+    assert metrics == {"train/popart_mu": popart.mean, "train/popart_sigma": popart.std}
+    assert (metrics["train/popart_mu"].item(), metrics["train/popart_sigma"].item()) == (4.0, 2.0)
+    popart.update_(torch.tensor([100.0, 300.0]))
+    # a metric returned earlier still holds its value (no in-place update of the statistics)
+    assert (metrics["train/popart_mu"].item(), metrics["train/popart_sigma"].item()) == (4.0, 2.0)
+
+
 def test_state_dict_round_trip_keeps_counter() -> None:
     popart = PopArt()
     for y in _batches(9):
@@ -117,5 +128,7 @@ def test_identity_normalizer() -> None:
 
 
 def test_bad_beta() -> None:
-    with pytest.raises(ValueError, match="beta"):
-        PopArt(beta=0.0)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match=f"beta must be in \\(0, 1\\], got {bad}"):
+            PopArt(beta=bad)
+    PopArt(beta=1.0).update_(torch.tensor([3.0]))  # β = 1: the statistics of the last batch

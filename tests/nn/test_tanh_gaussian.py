@@ -91,6 +91,13 @@ def test_head_clamps_log_std_and_starts_near_unit_std() -> None:
     assert log_std.tolist() == [[LOG_STD_MIN, pytest.approx(0.0, abs=1e-3), LOG_STD_MAX]]
 
 
+def test_head_keeps_float32_under_bf16_autocast() -> None:
+    head = TanhGaussianHead(8, 3)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pi = head(torch.randn(4, 8))
+    assert pi.mean.dtype == pi.log_std.dtype == torch.float32  # log-prob math stays float32
+
+
 def test_policy_shapes() -> None:
     policy = TanhGaussianPolicy(5, 2, (7, 7))
     pi = policy(torch.zeros(4, 5))

@@ -41,6 +41,48 @@ def test_k0_is_the_identity(make_echo_env: Any) -> None:
     np.testing.assert_array_equal(info["applied"], [0.5, 0.5])
 
 
+@pytest.mark.parametrize("k", [0, 1, 3])
+def test_flags_and_rewards_pass_through_for_every_k(
+    make_echo_env: Any, numpy_scalars: Any, k: int
+) -> None:
+    # numpy scalars in, Python float/bool out; [1, 1] (chosen first) terminates when applied
+    env = ActionDelay(numpy_scalars(make_echo_env(terminate_at=1.5, max_steps=5)), k=k)
+    assert env.reset(seed=3)[1] == {"seed": 3}  # reset info passes through too
+    one, zero = np.ones(2, np.float32), np.zeros(2, np.float32)
+    applied = [zero] * k + [one] + [zero] * 4  # c = 0, the centre
+    for t in range(5):
+        _, reward, terminated, truncated, info = env.step(one if t == 0 else zero)
+        np.testing.assert_array_equal(info["applied"], applied[t])
+        assert (terminated, truncated) == (t == k, t == 4)  # the time limit is the 5th step
+        state = applied[t - 1] if t > 0 else zero  # EchoEnv's s_t echoes a_{t-1}
+        assert reward == float(np.sum(state) + 10 * np.sum(applied[t]))
+        assert (type(reward), type(terminated), type(truncated)) == (float, bool, bool)
+
+
+def test_step_before_reset_raises(make_echo_env: Any) -> None:
+    env = ActionDelay(make_echo_env(), k=2)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(2, np.float32))
+    assert env.unwrapped.steps == 0
+
+
+def test_layout_round_trips_and_bounds_pending_indices(make_echo_env: Any) -> None:
+    layout = ActionDelay(make_echo_env(), k=3, observation="dict").observation_layout
+    assert layout.to_dict() == {
+        "form": "dict",
+        "state": [0, 2],
+        "action": [2, 8],
+        "action_dim": 2,
+        "num_actions": 3,
+        "size": 8,
+    }
+    assert ObservationLayout.from_dict(layout.to_dict()) == layout
+    assert layout.next_action(2) == slice(6, 8)  # the newest pending action
+    for bad in (-1, 3):
+        with pytest.raises(ValueError, match=rf"index must be in \[0, 3\), got {bad}"):
+            layout.next_action(bad)
+
+
 @pytest.mark.parametrize("form", ["flat", "dict"])
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
 def test_k1_equals_real_time_mdp(env_id: str, form: str) -> None:

@@ -31,13 +31,26 @@ def test_turns_alternate_and_the_world_waits_at_b0(make_echo_env: Any) -> None:
     assert env.unwrapped.steps == 1
 
 
-def test_flags_pass_through_at_b1_only(make_echo_env: Any) -> None:
-    env = TurnBasedMDP(make_echo_env(terminate_at=1.5, max_steps=2))
-    env.reset(seed=0)
+def test_flags_pass_through_at_b1_only(make_echo_env: Any, numpy_scalars: Any) -> None:
+    # numpy scalars from E come out as Python float/bool
+    env = TurnBasedMDP(numpy_scalars(make_echo_env(terminate_at=1.5, max_steps=2)))
+    assert env.reset(seed=3)[1] == {"seed": 3}  # reset info passes through
     one = np.ones(2, np.float32)
-    flags = [env.step(one)[2:4] for _ in range(4)]
-    assert flags == [(False, False), (True, False), (False, False), (True, True)]
-    assert all(type(f) is bool for pair in flags for f in pair)
+    steps = [env.step(one)[1:4] for _ in range(4)]
+    assert [flags for _, *flags in steps] == [
+        [False, False],
+        [True, False],
+        [False, False],
+        [True, True],
+    ]
+    assert [reward for reward, *_ in steps] == [0.0, 20.0, 0.0, 22.0]  # r(s, a) at b = 1 only
+    assert all([type(x) for x in step] == [float, bool, bool] for step in steps)
+
+
+def test_step_before_reset_raises(make_echo_env: Any) -> None:
+    env = TurnBasedMDP(make_echo_env())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(2, np.float32))
 
 
 def test_dict_form_and_copies(make_echo_env: Any) -> None:
@@ -47,6 +60,7 @@ def test_dict_form_and_copies(make_echo_env: Any) -> None:
     )
     obs, _ = env.reset(seed=0)
     assert obs["turn"] == 0
+    assert type(obs["turn"]) is np.int64  # an element of Discrete(2), as Gymnasium's
     assert env.observation_space.contains(obs)
     obs["observation"][:] = 0.7  # mutating a returned observation does not change the held s
     obs, *_ = env.step(np.zeros(2, np.float32))

@@ -21,6 +21,10 @@ import numpy as np
 import torch
 
 
+class ReplayWarning(UserWarning):
+    """An env did not reproduce an episode from its seed and actions."""
+
+
 class ReplayCheck(NamedTuple):
     """The outcome of :meth:`Episode.replay`: the observation reached and the verdict."""
 

@@ -49,7 +49,7 @@ from rtrl.training.checkpoint import (
     save_checkpoint,
 )
 from rtrl.training.config import NON_ALGORITHMIC
-from rtrl.training.episode import Episode
+from rtrl.training.episode import Episode, ReplayWarning
 from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
@@ -57,7 +57,9 @@ from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences, write_json_atomic
 from rtrl.training.spec import AGENTS, RunSpec, check_buildable
 from rtrl.training.state import LoopState
-from rtrl.training.threads import FixedThreads, ThreadTuner, single_threaded_numpy
+from rtrl.training.threads import choose_threads, single_threaded_numpy
+
+__all__ = ["ReplayWarning", "RunResult", "StoppedNow", "Trainer", "TrainingDiverged", "train"]
 
 #: Losses are checked for NaN/inf at least this often (in updates) and before checkpoints.
 NAN_CHECK_EVERY = 250
@@ -69,10 +71,6 @@ class TrainingDiverged(RuntimeError):
 
 class StoppedNow(KeyboardInterrupt):
     """A second SIGINT/SIGTERM stopped the run at once; the message says where it resumes."""
-
-
-class ReplayWarning(UserWarning):
-    """The env did not reproduce an episode from its seed and actions (see module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -95,16 +93,6 @@ def train(spec: RunSpec) -> RunResult:
         return Trainer(spec, run_dir).run()
     finally:
         lock.close()
-
-
-def choose_threads(threads: int, device: str) -> FixedThreads | ThreadTuner:
-    """``threads`` fixed when positive; 0: tuned by timing on the CPU (:mod:`.threads`),
-    torch's default on an accelerator (its kernels do not run on these threads)."""
-    if threads > 0:
-        return FixedThreads(threads)
-    if torch.device(device).type != "cpu":
-        return FixedThreads(torch.get_num_threads())
-    return ThreadTuner.for_this_process()
 
 
 class Trainer:

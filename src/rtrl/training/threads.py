@@ -176,6 +176,16 @@ class ThreadTuner:
         self._set_threads(threads)
 
 
+def choose_threads(threads: int, device: str) -> FixedThreads | ThreadTuner:
+    """``threads`` fixed when positive; 0: tuned by timing on the CPU, torch's default on an
+    accelerator (its kernels do not run on these threads)."""
+    if threads > 0:
+        return FixedThreads(threads)
+    if torch.device(device).type != "cpu":
+        return FixedThreads(torch.get_num_threads())
+    return ThreadTuner.for_this_process()
+
+
 class FixedThreads:
     """``--threads N``: N threads throughout, nothing timed (the tuner's interface)."""
 
