@@ -32,8 +32,14 @@ class RunDirError(RuntimeError):
 
 
 def default_run_dir(agent: str, env_id: str, seed: int) -> Path:
-    """``runs/<agent>-<env>-s<seed>``: deterministic, so the same command resumes."""
-    return Path("runs") / f"{agent}-{env_id.replace('/', '_')}-s{seed}"
+    """``runs/<agent>-<env>-s<seed>``: deterministic, so the same command resumes.
+
+    Example:
+        >>> str(default_run_dir("sac", "my_pkg.envs:Arm-v0", 3))
+        'runs/sac-my_pkg.envs_Arm-v0-s3'
+    """
+    name = env_id.replace("/", "_").replace(":", "_")  # module:Env-v0 ids too
+    return Path("runs") / f"{agent}-{name}-s{seed}"
 
 
 @dataclass(frozen=True)
