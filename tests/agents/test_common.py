@@ -79,7 +79,7 @@ def test_config_defaults_are_the_papers(config_class: type) -> None:
     assert config.pop_art_beta == 3e-4
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.lr = 1.0
-    with pytest.raises(ValueError, match=r"gamma=1\.5.*tau=0"):
+    with pytest.raises(ValueError, match=r"gamma must be in \[0, 1\], got 1\.5; tau must be in"):
         config_class(gamma=1.5, tau=0.0)
     assert config_class(hidden_sizes=[8, 8]).hidden_sizes == (8, 8)
 

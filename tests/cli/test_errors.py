@@ -173,7 +173,9 @@ def test_an_unknown_flag_is_answered_by_its_subcommand_with_close_matches() -> N
         (["--start-training", "-1"], "--start-training must be an integer >= 0, got -1"),
         (["--threads", "-2"], "--threads must be an integer >= 0"),
         (["--warmup", "policy", "--seed", "-3"], "--seed must be an integer >= 0, got -3"),
-        (["--batch-size", "0"], "--batch-size"),
+        (["--batch-size", "0"], "--batch-size must be a positive integer, got 0"),
+        (["--gamma", "1.5"], "--gamma must be in [0, 1], got 1.5"),
+        (["--max-episode-steps", "0"], "--max-episode-steps must be a positive integer or None"),
         (["--env-kwargs", '{"max_episode_steps": 5}'], "--max-episode-steps"),
     ],
 )

@@ -120,8 +120,11 @@ def test_discrete_actions_are_refused() -> None:
 
 
 def test_bad_time_limit() -> None:
-    with pytest.raises(EnvError, match="max_episode_steps must be positive, got 0"):
-        make_env(EnvConfig(max_episode_steps=0))
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(
+            EnvError, match=f"max_episode_steps must be a positive integer or None, got {bad!r}"
+        ):
+            EnvConfig(max_episode_steps=bad)  # type: ignore[arg-type]
 
 
 def test_derive_seed_is_pinned() -> None:

@@ -57,3 +57,66 @@ def test_cli_refuses_an_unknown_contestant() -> None:
     assert done.returncode != 0
     assert "td3" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_device_reaches_the_rtrl_contestants(monkeypatch: pytest.MonkeyPatch) -> None:
+    from rtrl.experiments import bench
+
+    # "cpu:0" rather than the default "cpu": the flag's value, not the default, must arrive.
+    trained: list[str] = []
+    built: list[torch.device] = []
+    real_train, real_make = bench.train, bench.make_model
+
+    def train(spec, *args, **kwargs):  # type: ignore[no-untyped-def]
+        trained.append(spec.train.device)
+        return real_train(spec, *args, **kwargs)
+
+    def make_model(name, config):  # type: ignore[no-untyped-def]
+        model = real_make(name, config)
+        built.append(model.device)
+        return model
+
+    monkeypatch.setattr(bench, "train", train)
+    monkeypatch.setattr(bench, "make_model", make_model)
+    lines: list[str] = []
+    run_bench(dataclasses.replace(TINY, agents=("sac", "rtac"), device="cpu:0"), lines.append)
+    assert trained == ["cpu:0", "cpu:0"]
+    assert built == [torch.device("cpu:0")] * 2
+    assert any("rtrl on cpu:0" in line for line in lines)
+
+
+def test_cli_bench_runs_on_the_cpu_device() -> None:
+    done = run_rtrl(
+        "bench", "--quick", "--agents", "sac", "--steps", "20", "--updates", "3",
+        "--acts", "20", "--threads", "1", "--device", "cpu",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "rtrl on cpu" in done.stdout
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cli_bench_refuses_cuda_without_it_in_one_line() -> None:
+    done = run_rtrl("bench", "--quick", "--agents", "sac", "--device", "cuda")
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert "device 'cuda' is not available" in line
+
+
+def test_cli_bench_refuses_a_bad_device_name() -> None:
+    done = run_rtrl("bench", "--quick", "--agents", "sac", "--device", "gpu")
+    assert done.returncode == 2
+    assert "--device must be a torch device" in done.stderr
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_bench_measures_the_rtrl_contestants_on_cuda() -> None:
+    lines: list[str] = []
+    rows = run_bench(dataclasses.replace(TINY, agents=("sac", "rtac"), device="cuda"), lines.append)
+    assert [row["agent"] for row in rows] == ["sac", "rtac"]
+    for row in rows:
+        assert row["steps_per_s"] > 0
+        assert row["ms_per_update"] > 0
+        assert row["act_us_median"] > 0
+    assert any("rtrl on cuda" in line for line in lines)

@@ -39,19 +39,24 @@ class AgentConfig:
         Also turns ``hidden_sizes`` into a tuple (configs rebuilt from JSON hold lists).
         """
         object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
-        checks = {
-            "batch_size": self.batch_size >= 1,
-            "hidden_sizes": len(self.hidden_sizes) > 0 and min(self.hidden_sizes) >= 1,
-            "lr": self.lr > 0,
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "tau": 0.0 < self.tau <= 1.0,
-            "reward_scale": self.reward_scale > 0,
-            "entropy_scale": self.entropy_scale >= 0,
-            "pop_art_beta": 0.0 < self.pop_art_beta <= 1.0,
+        checks = {  # field: (valid, what is valid)
+            "batch_size": (self.batch_size >= 1, "a positive integer"),
+            "hidden_sizes": (
+                len(self.hidden_sizes) > 0 and min(self.hidden_sizes) >= 1,
+                "one or more positive layer widths",
+            ),
+            "lr": (self.lr > 0, "> 0"),
+            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
+            "tau": (0.0 < self.tau <= 1.0, "in (0, 1]"),
+            "reward_scale": (self.reward_scale > 0, "> 0"),
+            "entropy_scale": (self.entropy_scale >= 0, ">= 0"),
+            "pop_art_beta": (0.0 < self.pop_art_beta <= 1.0, "in (0, 1]"),
         }
-        bad = [name for name, ok in checks.items() if not ok]
+        bad = [(name, valid) for name, (ok, valid) in checks.items() if not ok]
         if bad:
-            shown = ", ".join(f"{name}={getattr(self, name)!r}" for name in bad)
+            shown = "; ".join(
+                f"{name} must be {valid}, got {getattr(self, name)!r}" for name, valid in bad
+            )
             raise ValueError(f"invalid {type(self).__name__}: {shown}")
 
 

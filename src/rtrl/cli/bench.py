@@ -7,7 +7,7 @@ import dataclasses
 from typing import Any
 
 from rtrl.cli.errors import UserError
-from rtrl.cli.options import add_config_flags, explicit_fields
+from rtrl.cli.options import add_config_flags, explicit_fields, with_flag_names
 
 
 def add_parser(commands: Any) -> None:
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = dataclasses.replace(base, **explicit_fields(args, args.owners, "bench"))
     except (ValueError, TypeError) as error:
-        raise UserError(str(error)) from None
+        raise UserError(with_flag_names(str(error), BenchConfig)) from None
     if "sb3" in config.agents:
         try:
             import stable_baselines3  # noqa: F401

@@ -56,6 +56,11 @@ class EnvConfig:
     for CarRacing-v3); None passes none."""
 
     def __post_init__(self) -> None:
+        steps = self.max_episode_steps
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)):
+            raise EnvError(f"max_episode_steps must be a positive integer or None, got {steps!r}")
+        if steps is not None and steps <= 0:
+            raise EnvError(f"max_episode_steps must be a positive integer or None, got {steps!r}")
         kwargs = self.env_kwargs
         if kwargs is None:
             return
@@ -103,8 +108,6 @@ def make_env(config: EnvConfig) -> gym.Env:
             env's constructor refuses, or an action space that is not a bounded ``Box``.
     """
     check_env_id(config.id)
-    if config.max_episode_steps is not None and config.max_episode_steps <= 0:
-        raise EnvError(f"max_episode_steps must be positive, got {config.max_episode_steps!r}")
     quiet_mujoco_warnings()  # before gym.make: MuJoCo warns while it compiles the model
     env = _gym_make(config)
     action_space = env.action_space

@@ -40,10 +40,12 @@ from rtrl.experiments.bench_timing import (
     count_flops,
     interleaved,
     matmul_peak_gflops,
+    random_batch,
     update_call,
 )
 from rtrl.nn.runtime import keep_freed_memory
 from rtrl.training import TrainConfig
+from rtrl.training.config import check_device, check_device_name
 from rtrl.training.loop import train
 from rtrl.training.run_dir import RunDir
 from rtrl.training.spec import AGENTS, RunSpec
@@ -80,6 +82,8 @@ class BenchConfig:
     """Timed calls per acting-latency figure."""
     csv: str | None = None
     """Also write the results table to this CSV file."""
+    device: str = "cpu"
+    """Torch device of the rtrl contestants (cpu, cuda, cuda:1); SB3 stays on the CPU."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "agents", tuple(self.agents))
@@ -92,6 +96,7 @@ class BenchConfig:
                 f"need start_training >= 1 and threads >= 0, got {self.start_training!r} "
                 f"and {self.threads!r}"
             )
+        check_device_name(self.device)
         unknown = set(self.agents) - {*CONTESTANTS, *OPT_IN}
         if unknown or not self.agents:
             raise ValueError(
@@ -119,7 +124,11 @@ def run_bench(config: BenchConfig, echo: Callable[[str], None] = print) -> list[
     """Run every measurement of the module docstring; print and return the table rows.
 
     ``config.threads`` applies for the duration of the call only.
+
+    Raises:
+        DeviceError: ``config.device`` is not available here.
     """
+    check_device(config.device)
     keep_freed_memory()  # as rtrl train does; SB3, in this process, gains alike
     threads = torch.get_num_threads()
     if config.threads > 0:
@@ -134,7 +143,7 @@ def run_bench(config: BenchConfig, echo: Callable[[str], None] = print) -> list[
                     results[name].steps_per_s.append(rate)
                     echo(f"repeat {repeat + 1}/{config.repeats}: {name:9s} {rate:8.1f} steps/s")
         measure_updates(results, config, echo)
-        peak = matmul_peak_gflops()
+        peak = device_peak_gflops(config.device)
     finally:
         torch.set_num_threads(threads)
     rows = table(results.values(), peak)
@@ -172,6 +181,7 @@ def rtrl_rate(agent: str, config: BenchConfig, run_dir: Path) -> float:
         checkpoint_every=10 * total,
         out=str(run_dir),
         progress=False,
+        device=config.device,
     )
     name, agent_config = rtrl_agent_config(agent)
     env = EnvConfig(id=config.env, real_time=config.real_time or name == "rtac")
@@ -239,7 +249,38 @@ def make_model(name: str, config: BenchConfig) -> Any:
         return model
     agent, agent_config = rtrl_agent_config(name)
     env = make_env(EnvConfig(id=config.env, real_time=config.real_time or agent == "rtac"))
-    return AGENTS[agent][0].from_env(agent_config, env)
+    return AGENTS[agent][0].from_env(agent_config, env, device=config.device)
+
+
+def device_update_call(model: Any) -> Callable[[], Any]:
+    """:func:`update_call`, with the fixed batch on an rtrl agent's device."""
+    device = getattr(model, "device", None)
+    if not hasattr(model, "update") or device is None or device.type == "cpu":
+        return update_call(model)
+    batch = random_batch(model.obs_dim, model.action_dim, model.config.batch_size, device)
+    return lambda: model.update(batch)
+
+
+def device_sync(device: str) -> Callable[[], None] | None:
+    """What waits for ``device``'s queued kernels (``None`` on the CPU)."""
+    return torch.cuda.synchronize if torch.device(device).type == "cuda" else None
+
+
+def device_peak_gflops(device: str, size: int = 4096, repeats: int = 5) -> float:
+    """fp32 matmul peak of ``device``: :func:`matmul_peak_gflops` on the CPU, else timed there."""
+    sync = device_sync(device)
+    if sync is None:
+        return matmul_peak_gflops()
+    a, b = (torch.randn(size, size, device=device) for _ in range(2))
+    torch.mm(a, b)
+    sync()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        torch.mm(a, b)
+        sync()
+        best = min(best, time.perf_counter() - start)
+    return 2 * size**3 / best / 1e9
 
 
 def measure_updates(
@@ -247,11 +288,11 @@ def measure_updates(
 ) -> None:
     """ms/update (interleaved rounds), FLOPs per update and acting latencies."""
     models = {name: make_model(name, config) for name in results}
-    calls = {name: update_call(model) for name, model in models.items()}
+    calls = {name: device_update_call(model) for name, model in models.items()}
     for call in calls.values():
         for _ in range(min(20, config.updates)):
             call()
-    times = interleaved(calls, config.updates, rounds=5)
+    times = interleaved(calls, config.updates, rounds=5, sync=device_sync(config.device))
     for name, model in models.items():
         results[name].ms_per_update = 1e3 * statistics.median(times[name])
         results[name].gflop_per_update = count_flops(calls[name]) / 1e9
@@ -294,7 +335,8 @@ def format_table(
 
     header = (
         f"{config.env}, {config.steps} timed steps x {config.repeats} repeats after "
-        f"{config.start_training} warm-up steps; torch {torch.__version__}, "
+        f"{config.start_training} warm-up steps; rtrl on {config.device}; "
+        f"torch {torch.__version__}, "
         f"{threads} threads, {os.cpu_count()} cores "
         f"({platform.processor() or platform.machine()}); fp32 matmul peak "
         f"{peak_gflops:.0f} GFLOP/s; load average before the bench {load:.2f}"
