@@ -5,7 +5,10 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import pytest
 
 from tests.cli_runner import TINY, run_rtrl
@@ -204,3 +207,51 @@ def test_start_training_beyond_steps_warns(tmp_path: Path) -> None:
     assert all(row.split(",")[6] == "" for row in rows.splitlines()[1:])  # no loss logged
     quiet = run_rtrl("train", "sac", *TINY, "--steps", "300", "--out", str(tmp_path / "q"))
     assert "warning" not in quiet.stderr
+
+
+class ImageEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Image observations, continuous actions: SAC has no conv encoder (yet)."""
+
+    observation_space = gym.spaces.Box(0, 255, (8, 8, 3), np.uint8)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return np.zeros((8, 8, 3), np.uint8), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        return np.zeros((8, 8, 3), np.uint8), 0.0, False, False, {}
+
+
+gym.register("rtrl-test/Image-v0", entry_point=ImageEnv, max_episode_steps=10)
+
+
+def test_observations_the_agent_cannot_take_are_one_line(tmp_path: Path) -> None:
+    result = run_rtrl(
+        "train", "sac", "--env", "rtrl-test/Image-v0", "--no-real-time", "--out", str(tmp_path)
+    )
+    assert_one_line_error(result, "sac cannot train on 'rtrl-test/Image-v0'", "1-D Box")
+    assert not (tmp_path / ".lock").exists()
+
+
+def test_a_full_disk_outside_a_checkpoint_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+
+    from rtrl.training.metrics import MetricsLogger
+
+    def full(self: MetricsLogger, values: Any) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.csv_path))
+
+    monkeypatch.setattr(MetricsLogger, "_append_csv", full)
+    result = run_rtrl("train", "sac", *TINY, "--steps", "300", "--out", str(tmp_path / "r"))
+    assert_one_line_error(result, "No space left on device writing", "metrics.csv")
+    assert result.returncode == 2
+
+    def broken(self: MetricsLogger, values: Any) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(MetricsLogger, "_append_csv", broken)
+    with pytest.raises(OSError, match="Input/output"):  # not the user's: a traceback
+        run_rtrl("train", "sac", *TINY, "--steps", "300", "--out", str(tmp_path / "r2"))

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import errno
 from collections.abc import Iterator
 from contextlib import contextmanager
+
+#: OSErrors that are the machine's state, not a bug: reported in one line.
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
 
 
 class UserError(Exception):
@@ -45,3 +49,11 @@ def user_errors() -> Iterator[None]:
         MemoryError,
     ) as error:
         raise UserError(str(error)) from None
+    except OSError as error:
+        if error.errno not in FULL_DISK:
+            raise
+        where = f" writing {error.filename!r}" if error.filename else ""
+        raise UserError(
+            f"{error.strerror}{where}; the last checkpoint is kept: free some space and run "
+            "the same command again to resume"
+        ) from None

@@ -102,13 +102,17 @@ def check_buildable(spec: RunSpec) -> None:
     Raises:
         DeviceError: the device is not available here.
         EnvError: the env cannot be built (unknown id, discrete actions, ...).
+        SpecError: the agent cannot use the env's spaces (e.g. image observations).
         InsufficientMemoryError: the replay buffer would not fit in memory.
     """
     check_device(spec.train.device)
     env = make_env(spec.env)
     try:
         agent_class = AGENTS[spec.agent][0]
-        agent_class.from_env(spec.agent_config, env, device=spec.train.device, seed=0)
+        try:
+            agent_class.from_env(spec.agent_config, env, device=spec.train.device, seed=0)
+        except ValueError as error:  # spaces or wrappers the agent cannot use
+            raise SpecError(f"{spec.agent} cannot train on {spec.env.id!r}: {error}") from None
         per_transition = ReplayBuffer.estimate_bytes(env.observation_space, env.action_space, 1)
         check_fits_in_memory(spec.train.buffer_capacity, per_transition)
     finally:
