@@ -14,7 +14,10 @@ One call measures, on this machine and in this process (docs/design.md, "Speed")
   numpy export (:meth:`~rtrl.agents.common.OffPolicyAgent.numpy_policy`, loaded back from
   its ``.npz``) and SB3 ``predict``.
 
-Stable-Baselines3 is a bench dependency (``pip install rtrl[bench]``), not a runtime one.
+The rtrl contestants run on ``BenchConfig.device`` (``--device cuda``: their updates are timed
+with ``torch.cuda.synchronize`` and the FLOP floor is the GPU's fp32 matmul peak); SB3 stays
+on the CPU. Stable-Baselines3 is a bench dependency (``pip install rtrl[bench]``), not a
+runtime one.
 """
 
 from __future__ import annotations
