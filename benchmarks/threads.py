@@ -99,9 +99,10 @@ def main() -> None:
     parser.add_argument("--limit-factor", type=float, default=3.0)
     parser.add_argument("--min-limit", type=float, default=150.0)
     parser.add_argument("--csv", type=Path, default=None)
+    parser.add_argument("--settings", type=int, nargs="+", default=None, help="[0 1 … cores]")
     args = parser.parse_args()
     cores = len(os.sched_getaffinity(0))
-    settings = [0, *range(1, cores + 1)]
+    settings = args.settings or [0, *range(1, cores + 1)]
     rows: list[dict[str, object]] = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -149,8 +150,8 @@ def print_table(rows: list[dict[str, object]], settings: list[int]) -> None:
             censored = sum(bool(r["censored"]) for r in mine) > len(mine) // 2
             medians[threads] = float("inf") if censored else seconds
             cells.append(f"≥ {seconds:.1f} s" if censored else f"{seconds:.1f} s")
-        best = min(medians[s] for s in settings if s)
-        ratio = medians[0] / best
+        best = min((medians[s] for s in settings if s), default=float("nan"))
+        ratio = medians.get(0, float("nan")) / best
         print(f"| {scenario} | " + " | ".join(cells) + f" | {ratio:.2f} |")
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -22,7 +23,7 @@ class World:
         self.seconds = seconds
         self.applied: list[int] = []
 
-    def tuner(self, **kwargs: int) -> ThreadTuner:
+    def tuner(self, **kwargs: Any) -> ThreadTuner:
         return ThreadTuner(sorted(self.seconds), set_threads=self.applied.append, **kwargs)
 
     def run(self, tuner: ThreadTuner, updates: int) -> list[int]:
@@ -65,6 +66,30 @@ def test_a_hopeless_count_costs_one_call_per_trial() -> None:
     assert trials >= 10
     # The first trial starts the second thread (one untimed call), then one call per trial.
     assert used.count(2) == trials + 1
+
+
+def probing(world: World, seconds: dict[int, float]) -> object:
+    """A probe that takes ``seconds[n]`` at the count ``world`` was last set to."""
+    return lambda: seconds[world.applied[-1]]
+
+
+def test_a_probe_spares_real_updates_at_a_count_whose_threads_lost_their_cores() -> None:
+    world = World({1: 0.010, 2: 0.500})
+    probe = probing(world, {1: 0.0002, 2: 0.02})
+    tuner = world.tuner(samples=5, first_interval=10, max_interval=10, probe=probe)
+    used = world.run(tuner, 300)
+    assert tuner.trials >= 10
+    assert tuner.threads == 1
+    assert 2 not in used  # every trial rejected it in the probe, no update ran at 2
+
+
+def test_a_probe_lets_a_faster_count_through() -> None:
+    world = World({1: 0.010, 2: 0.006})
+    probe = probing(world, {1: 0.0002, 2: 0.00011})
+    tuner = world.tuner(samples=5, first_interval=50, probe=probe)
+    used = world.run(tuner, 40)
+    assert tuner.threads == 2
+    assert used.index(2) == 5  # no untimed warm-up call: the probe started the threads
 
 
 def test_the_interval_doubles_while_the_choice_holds() -> None:

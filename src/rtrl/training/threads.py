@@ -13,9 +13,11 @@ choice changes when neighbours come and go, so by default (``--threads 0``) a
   while the choice holds and restarts small when it changes;
 - it tries again at once when the last few updates all took more than twice the time the
   current setting took at its last trial (a neighbour just started);
-- a candidate whose first timed update is more than twice as slow as the current setting is
-  dropped from the trial after that one update, so a trial next to busy neighbours costs
-  one slow update, not many.
+- before a candidate is timed on real updates, a small parallel matmul (about a
+  millisecond) runs at the current count and at the candidate's: a candidate more than
+  twice as slow there is skipped, so a trial next to busy neighbours costs milliseconds,
+  not slow updates; and a candidate whose first timed update is more than twice as slow as
+  the current setting is dropped after that one update.
 
 The cap is ``OMP_NUM_THREADS`` when it is set (the user's limit), else the cores this
 process may run on (``os.sched_getaffinity``). ``--threads N`` fixes N threads and turns
@@ -64,6 +66,9 @@ class ThreadTuner:
         first_interval: calls between the first trials (also after a change).
         max_interval: the longest interval between trials.
         set_threads: applies a thread count (``torch.set_num_threads``; injectable for tests).
+        probe: seconds of a small parallel workload at the current count (see
+            :func:`matmul_probe`); candidates that run it more than twice as slowly as the
+            current count are not timed on real calls. None: every candidate is.
     """
 
     def __init__(
@@ -74,12 +79,13 @@ class ThreadTuner:
         first_interval: int = 200,
         max_interval: int = 3200,
         set_threads: Callable[[int], None] = torch.set_num_threads,
+        probe: Callable[[], float] | None = None,
     ) -> None:
         if not candidates or min(candidates) < 1:
             raise ValueError(f"thread candidates must be positive, got {list(candidates)!r}")
         self.candidates = sorted(set(candidates))
         self.samples, self.first_interval, self.max_interval = samples, first_interval, max_interval
-        self._set_threads = set_threads
+        self._set_threads, self._probe = set_threads, probe
         self.current = self.candidates[0]  # one thread is never far off; more can be far worse
         self._active = self.current
         self._used = {self.current}
@@ -97,8 +103,8 @@ class ThreadTuner:
 
     @classmethod
     def for_this_process(cls) -> ThreadTuner:
-        """Candidates 1 … :func:`thread_cap`."""
-        return cls(range(1, thread_cap() + 1))
+        """Candidates 1 … :func:`thread_cap`, gated by :func:`matmul_probe`."""
+        return cls(range(1, thread_cap() + 1), probe=matmul_probe())
 
     @property
     def threads(self) -> int:
@@ -151,10 +157,32 @@ class ThreadTuner:
         )
         if len(times) >= self.samples or hopeless:
             self._trial.pop(0)
-            if self._trial:
-                self._activate(self._trial[0])
-            else:
-                self._finish_trial()
+            self._next_candidate()
+
+    def _next_candidate(self) -> None:
+        """Activate the next candidate of the trial that passes the probe, or finish."""
+        while self._trial:
+            candidate = self._trial.pop(0)
+            if self._passes_probe(candidate):
+                self._trial.insert(0, candidate)
+                self._activate(candidate)
+                return
+        self._finish_trial()
+
+    def _passes_probe(self, candidate: int) -> bool:
+        """Whether a small parallel matmul at ``candidate`` threads takes at most twice as
+        long as at the current count: a count whose threads lost their cores fails here in
+        milliseconds instead of in one slow update."""
+        if self._probe is None:
+            return True
+        base = self._probe()  # at the current count, which the trial has just timed
+        self._set_threads(candidate)
+        self._probe()  # starts the candidate's threads
+        passed = self._probe() <= 2.0 * base
+        self._used.add(candidate)
+        if not passed:
+            self._set_threads(self._active)
+        return passed
 
     def _finish_trial(self) -> None:
         medians = {c: statistics.median(t) for c, t in self._times.items()}
@@ -174,6 +202,27 @@ class ThreadTuner:
         self._warm = threads in self._used
         self._used.add(threads)
         self._set_threads(threads)
+
+
+def matmul_probe(size: int = 256, repeats: int = 5) -> Callable[[], float]:
+    """A probe for :class:`ThreadTuner`: the median seconds of a ``size``² float32 matmul
+    (≈ 0.1–0.3 ms on two idle cores, so a probe costs about a millisecond)."""
+    generator = torch.Generator().manual_seed(0)
+    a, b = (
+        torch.randn(size, size, generator=generator),
+        torch.randn(size, size, generator=generator),
+    )
+    out = torch.empty(size, size)
+
+    def probe() -> float:
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            torch.mm(a, b, out=out)
+            times.append(time.perf_counter() - start)
+        return statistics.median(times)
+
+    return probe
 
 
 def choose_threads(threads: int, device: str) -> FixedThreads | ThreadTuner:
