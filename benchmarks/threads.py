@@ -7,7 +7,8 @@ fixed count 1 … cores, interleaved, ``--repeats`` times, in three scenarios:
 - ``idle``: nothing else runs;
 - ``before``: two ``rtrl train sac --threads 1`` neighbours started 60 s before the first
   measured run (they keep running through the scenario);
-- ``after``: the two neighbours start 30 s after each measured run starts, and stop with it.
+- ``after``: the two neighbours start 30 s (``--after-delay``) after each measured run
+  starts, and stop with it.
 
 The time of a run is the wall-clock time of its 3 000 update steps (``time_elapsed_s`` at
 step 13 000 minus at 10 000 in ``metrics.csv``). A run slower than ``--limit-factor`` × the
@@ -60,14 +61,16 @@ def update_phase_seconds(metrics: Path) -> float:
     return float(rows["13000"]["time_elapsed_s"]) - float(rows["10000"]["time_elapsed_s"])
 
 
-def measure(folder: Path, threads: int, scenario: str, limit: float) -> tuple[float, bool]:
+def measure(
+    folder: Path, threads: int, scenario: str, limit: float, delay: float = 30.0
+) -> tuple[float, bool]:
     """Seconds of the update phase of one run, and whether it was stopped at ``limit``."""
     out = folder / "measured"
     shutil.rmtree(out, ignore_errors=True)
     started: list[subprocess.Popen[bytes]] = []
     timer = None
     if scenario == "after":
-        timer = threading.Timer(30.0, lambda: started.extend(neighbours(folder)))
+        timer = threading.Timer(delay, lambda: started.extend(neighbours(folder)))
         timer.start()
     command = [*RTRL, "train", "sac", *COMMON, "--threads", str(threads), "--steps", "13000",
                "--log-every", "1000", "--checkpoint-every", "100000", "--no-progress",
@@ -100,6 +103,9 @@ def main() -> None:
     parser.add_argument("--min-limit", type=float, default=150.0)
     parser.add_argument("--csv", type=Path, default=None)
     parser.add_argument("--settings", type=int, nargs="+", default=None, help="[0 1 … cores]")
+    parser.add_argument(
+        "--after-delay", type=float, default=30.0, help="seconds before 'after' neighbours [30]"
+    )
     args = parser.parse_args()
     cores = len(os.sched_getaffinity(0))
     settings = args.settings or [0, *range(1, cores + 1)]
@@ -116,7 +122,9 @@ def main() -> None:
                     order = settings[repeat % len(settings) :] + settings[: repeat % len(settings)]
                     for threads in order:
                         limit = max(args.min_limit, args.limit_factor * fastest)
-                        seconds, censored = measure(folder, threads, scenario, limit)
+                        seconds, censored = measure(
+                            folder, threads, scenario, limit, args.after_delay
+                        )
                         if not censored:
                             fastest = min(fastest, seconds)
                         row = {

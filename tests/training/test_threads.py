@@ -109,7 +109,7 @@ def test_a_slowdown_starts_a_trial_at_once() -> None:
     used = world.run(tuner, 20)
     assert tuner.trials == 2
     assert tuner.threads == 1
-    assert used.count(2) <= 3 + 3  # three slow calls trigger it, three more measure it
+    assert used.count(2) == 3  # three slow calls trigger it and are its times at 2
 
 
 def test_a_single_candidate_is_never_tuned() -> None:

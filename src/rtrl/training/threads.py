@@ -11,8 +11,9 @@ choice changes when neighbours come and go, so by default (``--threads 0``) a
   the fastest wins (by at least 10 %, else the current one stays);
 - it tries again after ``interval`` updates; the interval doubles (up to ``max_interval``)
   while the choice holds and restarts small when it changes;
-- it tries again at once when the last few updates all took more than twice the time the
-  current setting took at its last trial (a neighbour just started);
+- it tries again at once when the last three updates all took more than twice the time the
+  current setting took at its last trial (a neighbour just started), taking those three as
+  the current setting's times, so that it moves on to the other counts at once;
 - before a candidate is timed on real updates, a small parallel matmul (about a
   millisecond) runs at the current count and at the candidate's: a candidate more than
   twice as slow there is skipped, so a trial next to busy neighbours costs milliseconds,
@@ -132,12 +133,20 @@ class ThreadTuner:
             and len(self._recent) == self._recent.maxlen
             and min(self._recent) > 2.0 * self._reference
         )
-        if slowed or self._since_trial >= self.interval:
+        if slowed:  # the slow calls just seen are the current count's fresh times
+            self._start_trial(list(self._recent))
+        elif self._since_trial >= self.interval:
             self._start_trial()
 
-    def _start_trial(self) -> None:
+    def _start_trial(self, current_times: list[float] | None = None) -> None:
+        others = [c for c in self.candidates if c != self.current]
+        if current_times:
+            self._times = {self.current: current_times}
+            self._trial = others
+            self._next_candidate()
+            return
         # The current setting first, so that its time is fresh; then the others.
-        self._trial = [self.current, *(c for c in self.candidates if c != self.current)]
+        self._trial = [self.current, *others]
         self._times = {}
         self._activate(self._trial[0])
 
