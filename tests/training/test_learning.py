@@ -19,7 +19,7 @@ from tests.cli_runner import run_rtrl
 def test_demo_preset_learns_pendulum(tmp_path: Path, agent: str, extra: list[str]) -> None:
     run_dir = tmp_path / agent
     args = ["train", agent, "--preset", "demo", "--out", str(run_dir), *extra]
-    result = run_rtrl(*args, timeout=900)
+    result = run_rtrl(*args)
     assert result.returncode == 0, result.stderr
     evals = [r for r in read_metrics(run_dir / "metrics.csv") if r["phase"] == "eval"]
     first, last = float(evals[0]["return_mean"]), float(evals[-1]["return_mean"])

@@ -11,6 +11,7 @@ from rtrl.training.checkpoint import CheckpointError, latest_checkpoint, load_st
 from rtrl.training.evaluation import evaluate
 from rtrl.training.run_dir import RunDir, RunDirError
 from rtrl.training.spec import AGENTS, RunSpec
+from rtrl.training.threads import single_threaded_numpy
 
 
 class RunAgent(NamedTuple):
@@ -58,6 +59,7 @@ def evaluate_run(
     env = make_env(spec.env)
     run_seed = spec.train.seed if seed is None else seed
     # A stream of its own, so these episodes differ from the ones logged during training.
-    stats = evaluate(agent, env, episodes, derive_seed(run_seed, "rtrl-eval"), 0)
+    with single_threaded_numpy():  # the acting path as in training (rtrl.training.threads)
+        stats = evaluate(agent, env, episodes, derive_seed(run_seed, "rtrl-eval"), 0)
     env.close()
     return {"agent": spec.agent, "env": spec.env.id, "step": step, **stats.summary()}
