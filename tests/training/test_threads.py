@@ -169,3 +169,20 @@ def test_results_do_not_depend_on_the_thread_count(
     assert applied.count(2) >= 5
     assert applied.count(1) >= 5
     assert metrics_without_time(tmp_path / "tuned" / "metrics.csv") == expected
+
+
+def test_with_more_counts_each_is_probed_against_the_current_one() -> None:
+    world = World({1: 0.010, 2: 0.006, 3: 0.009, 4: 0.300})
+    calls: list[int] = []
+    seconds = {1: 0.0002, 2: 0.00011, 3: 0.00008, 4: 0.01}
+
+    def probe() -> float:
+        calls.append(world.applied[-1])
+        return seconds[world.applied[-1]]
+
+    tuner = world.tuner(samples=3, first_interval=100, probe=probe)
+    used = world.run(tuner, 30)
+    assert tuner.threads == 2
+    assert 4 not in used  # rejected by its probe
+    # Each candidate's probe runs twice after one at the current count (1).
+    assert calls[:9] == [1, 2, 2, 1, 3, 3, 1, 4, 4]

@@ -184,7 +184,9 @@ class ThreadTuner:
         milliseconds instead of in one slow update."""
         if self._probe is None:
             return True
-        base = self._probe()  # at the current count, which the trial has just timed
+        if self._active != self.current:  # after timing another candidate (3+ counts)
+            self._set_threads(self.current)
+        base = self._probe()
         self._set_threads(candidate)
         self._probe()  # starts the candidate's threads
         passed = self._probe() <= 2.0 * base
