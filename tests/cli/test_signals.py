@@ -88,6 +88,6 @@ def test_ctrl_c_before_training_starts_is_one_line(
     def interrupted(*_: Any) -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("rtrl.training.loop.check_buildable", interrupted)
+    monkeypatch.setattr("rtrl.training.loop.check_device", interrupted)
     result = run_rtrl("train", "sac", *TINY, "--out", str(tmp_path / "run"))
     assert (result.returncode, result.stderr) == (130, "rtrl train: interrupted\n")

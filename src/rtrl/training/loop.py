@@ -28,7 +28,6 @@ import contextlib
 import json
 import signal
 import time
-import warnings
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any
@@ -48,16 +47,16 @@ from rtrl.training.checkpoint import (
     load_state,
     save_checkpoint,
 )
-from rtrl.training.config import NON_ALGORITHMIC
-from rtrl.training.episode import Episode, ReplayWarning
+from rtrl.training.config import NON_ALGORITHMIC, check_device
+from rtrl.training.episode import ReplayWarning
 from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences, write_json_atomic
-from rtrl.training.spec import AGENTS, RunSpec, check_buildable
+from rtrl.training.spec import AGENTS, RunSpec, SpecError
 from rtrl.training.state import LoopState
-from rtrl.training.threads import choose_threads, single_threaded_numpy
+from rtrl.training.threads import FixedThreads, ThreadTuner, choose_threads, single_threaded_numpy
 
 __all__ = ["ReplayWarning", "RunResult", "StoppedNow", "Trainer", "TrainingDiverged", "train"]
 
@@ -85,32 +84,51 @@ class RunResult:
 
 def train(spec: RunSpec) -> RunResult:
     """Train (or resume) the run ``spec`` in its run folder; see the module docstring."""
-    check_buildable(spec)  # before the folder exists: a run that cannot start leaves none
+    check_device(spec.train.device)
     run_dir = RunDir(spec.run_dir)
+    # Built before the folder exists, so that a run that cannot start leaves none behind.
+    trainer = Trainer(spec, run_dir)
     run_dir.create()
     lock = run_dir.lock()
     try:
-        return Trainer(spec, run_dir).run()
+        return trainer.run()
     finally:
         lock.close()
 
 
 class Trainer:
-    """One process driving one run folder (use :func:`train`, which takes the lock)."""
+    """One process driving one run folder (use :func:`train`, which takes the lock).
+
+    Construction builds the envs, the agent and the replay buffer and touches no file, so a
+    run that cannot start fails before its folder exists; :meth:`run` reads and writes it.
+
+    Raises:
+        EnvError: the env cannot be built (unknown id, discrete actions, ...).
+        SpecError: the agent cannot use the env's spaces (e.g. image observations).
+        InsufficientMemoryError: the replay buffer would not fit in memory.
+    """
+
+    threads: FixedThreads | ThreadTuner
+    """The update threads, chosen when the loop starts (:mod:`.threads`)."""
 
     def __init__(self, spec: RunSpec, run_dir: RunDir):
         self.spec, self.run_dir, self.config = spec, run_dir, spec.train
-        self._check_stored_config()
         keep_freed_memory()  # no page faults on the update's activations (rtrl.nn.runtime)
-        self._caller_threads = torch.get_num_threads()  # given back when the loop ends
-        self.threads = choose_threads(self.config.threads, self.config.device)
         self.env = make_env(spec.env)
         self.eval_env = make_env(spec.env)
         agent_class = AGENTS[spec.agent][0]
         seed = self.config.seed
-        self.agent: Agent = agent_class.from_env(
-            spec.agent_config, self.env, device=self.config.device, seed=derive_seed(seed, "agent")
-        )
+        try:
+            self.agent: Agent = agent_class.from_env(
+                spec.agent_config,
+                self.env,
+                device=self.config.device,
+                seed=derive_seed(seed, "agent"),
+            )
+        except ValueError as error:  # spaces or wrappers the agent cannot use
+            self.env.close()
+            self.eval_env.close()
+            raise SpecError(f"{spec.agent} cannot train on {spec.env.id!r}: {error}") from None
         self.buffer = ReplayBuffer(
             self.env.observation_space,
             self.env.action_space,
@@ -142,6 +160,7 @@ class Trainer:
             )
 
     def run(self) -> RunResult:
+        self._check_stored_config()
         finished = self._finished_steps()
         if finished is not None and finished >= self.config.steps:
             return RunResult(str(self.run_dir.root), finished, "already finished", None)
@@ -190,36 +209,7 @@ class Trainer:
             raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
         self.warmup_rng.bit_generator.state = state["warmup_rng"]
         self.logger.open(state["files"])
-        self._resume_episode()
-
-    def _resume_episode(self) -> None:
-        """Bring the train env to the checkpoint's episode in progress, by replay."""
-        state, current = self.state, self.state.current
-        if current is None:  # a format-1 checkpoint: taken between two episodes
-            state.current = Episode.start(self.env, self._episode_seed())
-            return
-        if current.length == 0 and not state.replayable:  # between two episodes: a reset
-            state.current = Episode.start(self.env, current.seed)
-            return
-        if state.replayable:
-            check = current.replay(self.env)
-            if check.matches:
-                return
-            reason = f"replaying its episode in progress did not reproduce {check.reason}"
-        else:
-            reason = "it was taken mid-episode in an env that is not replayable"
-        warnings.warn(
-            f"{self.spec.env.id}: resuming from the checkpoint at step {state.step}, but "
-            f"{reason}; the run continues from a new episode and will differ from an "
-            "uninterrupted one",
-            ReplayWarning,
-            stacklevel=2,
-        )
-        state.episode += 1
-        state.current = Episode.start(self.env, self._episode_seed())
-
-    def _episode_seed(self) -> int:
-        return derive_seed(self.config.seed, "train", self.state.episode)
+        self.state.resume_episode(self.env, self.config.seed, self.spec.env.id)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if self._stop_signal is not None:  # a second signal stops at once
@@ -236,16 +226,18 @@ class Trainer:
         self._progress.message(f"stopping {when}; {again} to stop now")
 
     def _loop(self, progress: Progress) -> str:
+        caller_threads = torch.get_num_threads()  # given back when the loop ends
+        self.threads = choose_threads(self.config.threads, self.config.device)
         try:
             with single_threaded_numpy():
                 return self._steps(progress)
         finally:
-            torch.set_num_threads(self._caller_threads)
+            torch.set_num_threads(caller_threads)
 
     def _steps(self, progress: Progress) -> str:
         state, config = self.state, self.config
         if state.current is None:
-            state.current = Episode.start(self.env, self._episode_seed())
+            state.start_episode(self.env, config.seed)
         self._window_clock = (time.perf_counter(), state.step)
         while state.step < config.steps:
             self._step(progress)
@@ -278,7 +270,7 @@ class Trainer:
             state.window.returns.append(episode.ret)
             state.window.lengths.append(episode.length)
             state.episode += 1
-            state.current = Episode.start(self.env, self._episode_seed())
+            state.start_episode(self.env, config.seed)
 
     def _checkpoint_due(self) -> bool:
         """At ``steps``; at a multiple of ``checkpoint_every`` or on a signal, where the
@@ -296,26 +288,7 @@ class Trainer:
         return state.current.length == 0 or self._replay_holds()
 
     def _replay_holds(self) -> bool:
-        """Whether the episode in progress replays exactly in a fresh env (warns once if not)."""
-        if not self.state.replayable:
-            return False
-        assert self.state.current is not None
-        env = make_env(self.spec.env)
-        try:
-            check = self.state.current.replay(env)
-        finally:
-            env.close()
-        if not check.matches:
-            self.state.replayable = False
-            warnings.warn(
-                f"{self.spec.env.id} is not replayable: a fresh env reset with the episode's "
-                f"seed and given its actions did not reproduce {check.reason}; checkpoints "
-                "now wait for the end of an episode (and the one at --steps resumes into a "
-                "new episode)",
-                ReplayWarning,
-                stacklevel=2,
-            )
-        return check.matches
+        return self.state.replay_holds(lambda: make_env(self.spec.env), self.spec.env.id)
 
     def _act(self, obs: Any) -> np.ndarray:
         if self.state.step < self.config.start_training and self.config.warmup == "uniform":

@@ -9,10 +9,8 @@ from typing import Any
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.agents.config import config_to_dict
-from rtrl.buffers import ReplayBuffer
-from rtrl.buffers.specs import check_fits_in_memory
-from rtrl.envs import EnvConfig, make_env
-from rtrl.training.config import TrainConfig, check_device
+from rtrl.envs import EnvConfig
+from rtrl.training.config import TrainConfig
 from rtrl.training.run_dir import default_run_dir
 
 #: Agent name -> (agent class, config class).
@@ -91,29 +89,3 @@ class RunSpec:
         return cls(
             agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
         )
-
-
-def check_buildable(spec: RunSpec) -> None:
-    """Build ``spec``'s env and agent and size its replay buffer, without a run folder.
-
-    :func:`rtrl.training.loop.train` calls this before it creates the folder, so that a run
-    that cannot start leaves nothing behind.
-
-    Raises:
-        DeviceError: the device is not available here.
-        EnvError: the env cannot be built (unknown id, discrete actions, ...).
-        SpecError: the agent cannot use the env's spaces (e.g. image observations).
-        InsufficientMemoryError: the replay buffer would not fit in memory.
-    """
-    check_device(spec.train.device)
-    env = make_env(spec.env)
-    try:
-        agent_class = AGENTS[spec.agent][0]
-        try:
-            agent_class.from_env(spec.agent_config, env, device=spec.train.device, seed=0)
-        except ValueError as error:  # spaces or wrappers the agent cannot use
-            raise SpecError(f"{spec.agent} cannot train on {spec.env.id!r}: {error}") from None
-        per_transition = ReplayBuffer.estimate_bytes(env.observation_space, env.action_space, 1)
-        check_fits_in_memory(spec.train.buffer_capacity, per_transition)
-    finally:
-        env.close()

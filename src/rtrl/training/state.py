@@ -6,12 +6,16 @@ resumed loop continues exactly where the checkpoint was taken, mid-episode inclu
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
 import torch
 
-from rtrl.training.episode import Episode
+from rtrl.envs import derive_seed
+from rtrl.training.episode import Episode, ReplayWarning
 from rtrl.training.evaluation import EpisodeStats
 
 
@@ -42,6 +46,57 @@ class LoopState:
     current: Episode | None = None
     """The episode in progress; None before the first reset (and in format-1 checkpoints,
     which were taken at episode boundaries)."""
+
+    def start_episode(self, env: gym.Env[Any, Any], run_seed: int) -> None:
+        """Reset ``env`` with episode :attr:`episode`'s seed: the new episode in progress."""
+        self.current = Episode.start(env, derive_seed(run_seed, "train", self.episode))
+
+    def resume_episode(self, env: gym.Env[Any, Any], run_seed: int, env_id: str) -> None:
+        """Bring a fresh ``env`` to the restored episode in progress, by replay; when that
+        cannot reproduce it, warn and start the next episode instead."""
+        current = self.current
+        if current is None:  # a format-1 checkpoint: taken between two episodes
+            self.start_episode(env, run_seed)
+            return
+        if current.length == 0 and not self.replayable:  # between two episodes: a reset
+            self.current = Episode.start(env, current.seed)
+            return
+        if self.replayable:
+            check = current.replay(env)
+            if check.matches:
+                return
+            reason = f"replaying its episode in progress did not reproduce {check.reason}"
+        else:
+            reason = "it was taken mid-episode in an env that is not replayable"
+        warnings.warn(
+            f"{env_id}: resuming from the checkpoint at step {self.step}, but {reason}; the "
+            "run continues from a new episode and will differ from an uninterrupted one",
+            ReplayWarning,
+            stacklevel=3,
+        )
+        self.episode += 1
+        self.start_episode(env, run_seed)
+
+    def replay_holds(self, make_fresh_env: Callable[[], gym.Env[Any, Any]], env_id: str) -> bool:
+        """Whether the episode in progress replays exactly in a fresh env; the first time it
+        does not, :attr:`replayable` becomes False with one warning naming ``env_id``."""
+        if not self.replayable or self.current is None:
+            return False
+        env = make_fresh_env()
+        try:
+            check = self.current.replay(env)
+        finally:
+            env.close()
+        if not check.matches:
+            self.replayable = False
+            warnings.warn(
+                f"{env_id} is not replayable: a fresh env reset with the episode's seed and "
+                f"given its actions did not reproduce {check.reason}; checkpoints now wait "
+                "for the end of an episode (and the one at --steps resumes into a new episode)",
+                ReplayWarning,
+                stacklevel=3,
+            )
+        return check.matches
 
     def to_dict(self) -> dict[str, Any]:
         return {
