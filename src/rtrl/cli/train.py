@@ -95,30 +95,16 @@ def add_parser(commands: Any) -> None:
 
 def with_resumed_agent(argv: list[str]) -> list[str]:
     """``train --resume DIR ...`` as ``train AGENT --resume DIR ...``, AGENT from config.json."""
-    from rtrl.training.spec import AGENTS
+    from rtrl.training.spec import AGENTS, load_run_spec
 
     if len(argv) < 2 or argv[0] != "train" or argv[1] in (*AGENTS, "-h", "--help"):
         return argv
     for i, arg in enumerate(argv):
         if arg.startswith("--resume="):
-            return ["train", stored_spec(Path(arg.split("=", 1)[1])).agent, *argv[1:]]
+            return ["train", load_run_spec(Path(arg.split("=", 1)[1])).agent, *argv[1:]]
         if arg == "--resume" and i + 1 < len(argv):
-            return ["train", stored_spec(Path(argv[i + 1])).agent, *argv[1:]]
+            return ["train", load_run_spec(Path(argv[i + 1])).agent, *argv[1:]]
     return argv
-
-
-def stored_spec(folder: Path) -> Any:
-    """The :class:`RunSpec` in ``folder``'s config.json (one-line errors)."""
-    from rtrl.training.run_dir import RunDir
-    from rtrl.training.spec import RunSpec
-
-    config = RunDir(folder).read_config()
-    if config is None:
-        raise UserError(f"{str(folder)!r} is not an rtrl run folder (no config.json to resume)")
-    try:
-        return RunSpec.from_dict(config)
-    except (KeyError, TypeError, ValueError) as error:
-        raise UserError(f"cannot resume {str(folder)!r}: {error}") from None
 
 
 def resolve(args: argparse.Namespace) -> Any:
@@ -133,8 +119,10 @@ def resolve(args: argparse.Namespace) -> Any:
 
 def resolve_resumed(args: argparse.Namespace) -> Any:
     """``--resume RUN_DIR``: the stored spec, with the flags it allows (all with --force)."""
+    from rtrl.training.spec import load_run_spec
+
     folder = args.resume
-    stored = stored_spec(folder)
+    stored = load_run_spec(folder)
     if stored.agent != args.agent:
         raise UserError(
             f"{str(folder)!r} holds a run of {stored.agent}, not {args.agent}: "

@@ -10,7 +10,7 @@ from rtrl.envs import derive_seed, make_env
 from rtrl.training.checkpoint import CheckpointError, latest_checkpoint, load_state
 from rtrl.training.evaluation import evaluate
 from rtrl.training.run_dir import RunDir, RunDirError
-from rtrl.training.spec import AGENTS, RunSpec
+from rtrl.training.spec import AGENTS, RunSpec, load_run_spec
 from rtrl.training.threads import single_threaded_numpy
 
 
@@ -25,17 +25,10 @@ class RunAgent(NamedTuple):
 
 def load_run_agent(folder: Path, device: str = "cpu") -> RunAgent:
     """Rebuild the agent of run folder ``folder`` from its latest checkpoint, on ``device``."""
-    run_dir = RunDir(folder)
-    config = run_dir.read_config()
-    if config is None:
-        raise RunDirError(f"{str(folder)!r} is not an rtrl run folder (no config.json)")
-    checkpoint = latest_checkpoint(run_dir.checkpoint)
+    spec = load_run_spec(folder)
+    checkpoint = latest_checkpoint(RunDir(folder).checkpoint)
     if checkpoint is None:
         raise RunDirError(f"run folder {str(folder)!r} has no checkpoint yet")
-    try:
-        spec = RunSpec.from_dict(config)
-    except (KeyError, TypeError, ValueError) as error:
-        raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error}") from None
     env = make_env(spec.env)
     agent = AGENTS[spec.agent][0].from_env(spec.agent_config, env, device=device, seed=0)
     env.close()

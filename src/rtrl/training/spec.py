@@ -11,7 +11,7 @@ from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.agents.config import config_to_dict
 from rtrl.envs import EnvConfig
 from rtrl.training.config import TrainConfig
-from rtrl.training.run_dir import default_run_dir
+from rtrl.training.run_dir import RunDir, RunDirError, default_run_dir
 
 #: Agent name -> (agent class, config class).
 AGENTS: dict[str, tuple[type[Any], type[Any]]] = {
@@ -89,3 +89,18 @@ class RunSpec:
         return cls(
             agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
         )
+
+
+def load_run_spec(folder: Path) -> RunSpec:
+    """The :class:`RunSpec` in run folder ``folder``'s config.json.
+
+    Raises:
+        RunDirError: no config.json there, or one that does not hold a run config.
+    """
+    config = RunDir(folder).read_config()
+    if config is None:
+        raise RunDirError(f"{str(folder)!r} is not an rtrl run folder (no config.json)")
+    try:
+        return RunSpec.from_dict(config)
+    except (KeyError, TypeError, ValueError) as error:
+        raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error}") from None
