@@ -146,7 +146,8 @@ def run_bench(config: BenchConfig, echo: Callable[[str], None] = print) -> list[
                     results[name].steps_per_s.append(rate)
                     echo(f"repeat {repeat + 1}/{config.repeats}: {name:9s} {rate:8.1f} steps/s")
         measure_updates(results, config, echo)
-        peak = device_peak_gflops(config.device)
+        sync = device_sync(config.device)  # an accelerator's peak needs bigger matrices
+        peak = matmul_peak_gflops(2048 if sync is None else 4096, sync=sync, device=config.device)
     finally:
         torch.set_num_threads(threads)
     rows = table(results.values(), peak)
@@ -267,23 +268,6 @@ def device_update_call(model: Any) -> Callable[[], Any]:
 def device_sync(device: str) -> Callable[[], None] | None:
     """What waits for ``device``'s queued kernels (``None`` on the CPU)."""
     return torch.cuda.synchronize if torch.device(device).type == "cuda" else None
-
-
-def device_peak_gflops(device: str, size: int = 4096, repeats: int = 5) -> float:
-    """fp32 matmul peak of ``device``: :func:`matmul_peak_gflops` on the CPU, else timed there."""
-    sync = device_sync(device)
-    if sync is None:
-        return matmul_peak_gflops()
-    a, b = (torch.randn(size, size, device=device) for _ in range(2))
-    torch.mm(a, b)
-    sync()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        torch.mm(a, b)
-        sync()
-        best = min(best, time.perf_counter() - start)
-    return 2 * size**3 / best / 1e9
 
 
 def measure_updates(

@@ -83,14 +83,23 @@ def count_flops(call: Callable[[], Any]) -> int:
     return int(counter.get_total_flops())
 
 
-def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
-    """Best fp32 ``a @ b`` throughput of ``size × size`` matrices here, in GFLOP/s."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
+def matmul_peak_gflops(
+    size: int = 2048, repeats: int = 5, sync: Callable[[], None] | None = None, device: str = "cpu"
+) -> float:
+    """Best fp32 ``a @ b`` throughput of ``size × size`` matrices on ``device``, in GFLOP/s.
+
+    ``sync`` (e.g. ``torch.cuda.synchronize``) waits for an accelerator's queued kernels.
+    """
+    a, b = torch.randn(size, size, device=device), torch.randn(size, size, device=device)
     torch.mm(a, b)  # first call: thread pool start-up and page faults
+    if sync is not None:
+        sync()
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
         torch.mm(a, b)
+        if sync is not None:
+            sync()
         best = min(best, time.perf_counter() - start)
     return 2 * size**3 / best / 1e9
 
