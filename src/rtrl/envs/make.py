@@ -57,9 +57,9 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         steps = self.max_episode_steps
-        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)):
-            raise EnvError(f"max_episode_steps must be a positive integer or None, got {steps!r}")
-        if steps is not None and steps <= 0:
+        if steps is not None and (
+            isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0
+        ):
             raise EnvError(f"max_episode_steps must be a positive integer or None, got {steps!r}")
         kwargs = self.env_kwargs
         if kwargs is None:
