@@ -70,7 +70,7 @@ def make_batch(size: int = 7, obs_dim: int = OBS_DIM, seed: int = 0, device: str
         terminated=terminated,
         truncated=torch.zeros(size),
     )
-    return Batch(*(torch.as_tensor(t).to(device) for t in batch))
+    return batch.map(lambda t: t.to(device))
 
 
 def set_popart(popart: torch.nn.Module, mean: float, std: float, updates: int) -> None:

@@ -38,7 +38,7 @@ def to_dtype(agent: SAC | RTAC, dtype: torch.dtype) -> None:
 
 
 def batch_in(dtype: torch.dtype, seed: int) -> Batch:
-    return Batch(*(t.to(dtype) for t in make_batch(size=16, seed=seed)))
+    return make_batch(size=16, seed=seed).map(lambda t: t.to(dtype))
 
 
 def assert_close(actual: torch.Tensor, expected: torch.Tensor) -> None:

@@ -53,13 +53,59 @@ def test_non_box_action_spaces_are_refused(obs_space):
         ReplayBuffer(obs_space, spaces.Discrete(3), capacity=2)
 
 
-def test_estimate_is_exact():
+def test_estimate_is_exact_for_halfcheetah_in_real_time():
+    # HalfCheetah-v5 in RTMDP: 17 state + 6 pending-action floats, 6 action floats.
     obs = spaces.Box(-1.0, 1.0, (23,), np.float32)
     action = spaces.Box(-1.0, 1.0, (6,), np.float32)
-    # obs + next_obs (2 × 23 × 4) + action (6 × 4) + reward, terminated, truncated (3 × 4).
-    assert ReplayBuffer.estimate_bytes(obs, action, 1_000_000) == 1_000_000 * 220
+    # One observation (23 × 4) + action (6 × 4) + reward (4) + three one-byte flags per slot,
+    # capacity + 1 slots (rtrl 0.2 stored obs and next_obs apart: 220 bytes per transition).
+    assert specs.SlotLayout.of(obs, action).slot_bytes() == 123
+    assert ReplayBuffer.estimate_bytes(obs, action, 1_000_000) == 1_000_001 * 123
     with pytest.raises(ValueError, match="capacity must be a positive int"):
         ReplayBuffer.estimate_bytes(obs, action, 0)
+
+
+#: The paper's driving observation in RTMDP's dict form: an 84 × 96 grey frame, the speed
+#: and the pending action (3 floats: steer, gas, brake).
+FRAME = spaces.Dict(
+    [
+        ("image", spaces.Box(0, 255, (84, 96), np.uint8)),
+        ("velocity", spaces.Box(-np.inf, np.inf, (1,), np.float32)),
+        ("action", spaces.Box(-1.0, 1.0, (3,), np.float32)),
+    ]
+)
+DRIVE = spaces.Box(-1.0, 1.0, (3,), np.float32)
+FRAME_SLOT = 84 * 96 + 4 + 12 + 12 + 4 + 3  # frame, velocity, pending, action, reward, flags
+
+
+def test_estimate_is_exact_for_a_frame_buffer():
+    assert specs.SlotLayout.of(FRAME, DRIVE).slot_bytes() == FRAME_SLOT == 8_099
+    needed = ReplayBuffer.estimate_bytes(FRAME, DRIVE, 1_000_000)
+    assert needed == 1_000_001 * FRAME_SLOT  # 7.54 GiB (rtrl 0.2: 2 × 8 064 + 44 per transition)
+
+
+def test_the_paper_frame_buffer_is_accepted_or_refused_by_this_machines_memory():
+    available = available_memory_bytes()
+    if available is None:
+        pytest.skip("this platform does not report its available memory")
+    needed = ReplayBuffer.estimate_bytes(FRAME, DRIVE, 1_000_000)
+    if needed <= available * specs.MEMORY_FRACTION:
+        buffer = ReplayBuffer(FRAME, DRIVE, 1_000_000)  # lazily mapped: nothing is touched
+        assert buffer.capacity == 1_000_000
+    else:
+        with pytest.raises(InsufficientMemoryError, match=r"capacity 1,000,000 needs 7\.54 GiB"):
+            ReplayBuffer(FRAME, DRIVE, 1_000_000)
+
+
+@pytest.mark.parametrize(("gib", "fits"), [(4, False), (8, False), (9, True), (64, True)])
+def test_the_paper_frame_buffer_needs_about_8_5_gib(monkeypatch, gib, fits):
+    monkeypatch.setattr(specs, "available_memory_bytes", lambda: gib * 2**30)
+    if fits:
+        specs.check_fits_in_memory(specs.SlotLayout.of(FRAME, DRIVE), 1_000_000)
+        return
+    budget = int(gib * 2**30 * specs.MEMORY_FRACTION)
+    with pytest.raises(InsufficientMemoryError, match=f"use capacity <= {budget // 8_099 - 1:,}$"):
+        ReplayBuffer(FRAME, DRIVE, 1_000_000)
 
 
 def test_huge_capacity_is_refused_up_front(obs_space, action_space):
@@ -72,8 +118,9 @@ def test_huge_capacity_is_refused_up_front(obs_space, action_space):
 
 def test_refusal_suggests_a_capacity_that_fits(obs_space, action_space, monkeypatch):
     monkeypatch.setattr(specs, "available_memory_bytes", lambda: 100_000)
-    per_transition = ReplayBuffer.estimate_bytes(obs_space, action_space, 1)  # 2·12 + 5·4 = 44
-    suggested = int(100_000 * specs.MEMORY_FRACTION) // per_transition
+    per_slot = specs.SlotLayout.of(obs_space, action_space).slot_bytes()  # 12 + 8 + 4 + 3
+    assert per_slot == 27
+    suggested = int(100_000 * specs.MEMORY_FRACTION) // per_slot - 1
     with pytest.raises(InsufficientMemoryError, match=f"use capacity <= {suggested:,}$"):
         ReplayBuffer(obs_space, action_space, capacity=suggested + 1)
     assert ReplayBuffer(obs_space, action_space, capacity=suggested).capacity == suggested

@@ -16,6 +16,7 @@ import torch
 from gymnasium import spaces
 
 from rtrl.buffers import ReplayBuffer
+from rtrl.durable import write_json_atomic
 from rtrl.training import checkpoint as checkpoint_module
 from rtrl.training.checkpoint import (
     CheckpointError,
@@ -24,7 +25,6 @@ from rtrl.training.checkpoint import (
     save_checkpoint,
 )
 from rtrl.training.loop import ReplayWarning, train
-from rtrl.training.run_dir import write_json_atomic
 from tests.training.runlib import checkpoint_steps, metrics_without_time, tiny_spec, with_train
 
 

@@ -41,8 +41,7 @@ def run_and_buffer(spec: Any) -> dict[str, np.ndarray]:
     run_dir.create()
     trainer = Trainer(spec, run_dir)
     trainer.run()
-    size = len(trainer.buffer)
-    return {name: array[:size].copy() for name, array in trainer.buffer._fields().items()}
+    return trainer.buffer.contents()
 
 
 @pytest.mark.parametrize(

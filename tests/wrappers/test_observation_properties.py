@@ -35,8 +35,8 @@ leaves = st.one_of(boxes(), discretes)
 state_spaces = st.one_of(
     leaves,
     st.lists(leaves, min_size=1, max_size=2).map(lambda subs: spaces.Tuple(subs)),
-    st.lists(leaves, min_size=1, max_size=2).map(
-        lambda subs: spaces.Dict({f"part{i}": sub for i, sub in enumerate(subs)})
+    st.lists(leaves, min_size=1, max_size=2).map(  # keys not in sorted order
+        lambda subs: spaces.Dict(list(zip(("zeta", "alpha"), subs, strict=False)))
     ),
 )
 action_spaces = st.one_of(boxes(), discretes)
@@ -59,6 +59,15 @@ def actions(action_space: spaces.Space[Any], seed: int, kind: str) -> list[Any]:
     low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
     wider = spaces.Box(low - 3, high + 3, dtype=np.float64, seed=seed)
     return [wider.sample().astype(action_space.dtype) for _ in range(STEPS)]
+
+
+def state_part(state: spaces.Space[Any], obs: dict[str, Any], key: str) -> Any:
+    """``s`` out of a dict-form observation: a Dict state's keys are merged, next to ``key``."""
+    if isinstance(state, spaces.Dict):
+        assert list(obs) == [*state.keys(), key]  # one level, the state's order, ``key`` last
+        return {name: obs[name] for name in state}
+    assert list(obs) == ["observation", key]
+    return obs["observation"]
 
 
 def rollout(env: gym.Env[Any, Any], seed: int, chosen: list[Any]) -> list[Any]:
@@ -91,7 +100,9 @@ def test_flat_and_dict_forms_carry_the_same_information(
     flat_obs, dict_obs = rollout(flat_env, seed, chosen), rollout(dict_env, seed, chosen)
     if kind == "tbmdp":  # flat s ⊕ b: b is one entry; dict "turn" is a Discrete(2)
         for flat, nested in zip(flat_obs, dict_obs, strict=True):
-            np.testing.assert_array_equal(flat[:-1], flatten(state, nested["observation"]))
+            np.testing.assert_array_equal(
+                flat[:-1], flatten(state, state_part(state, nested, "turn"))
+            )
             assert flat[-1] == nested["turn"]
         return
     for flat, nested in zip(flat_obs, dict_obs, strict=True):  # the same vector, exactly
@@ -101,7 +112,8 @@ def test_flat_and_dict_forms_carry_the_same_information(
         "dict", layout.state, layout.action, layout.action_dim, layout.num_actions, layout.size
     )
     for flat, nested in zip(flat_obs, dict_obs, strict=True):
-        np.testing.assert_array_equal(flat[layout.state], flatten(state, nested["observation"]))
+        s = state_part(state, nested, "action")
+        np.testing.assert_array_equal(flat[layout.state], flatten(state, s))
         pending = np.reshape(nested["action"], (layout.num_actions, -1))
         for i in range(layout.num_actions):  # decode each pending action back from flat
             part = flat[layout.next_action(i)]

@@ -178,11 +178,8 @@ def psi(P: np.ndarray, R: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def rt_tbmdp_decoder(env: RealTimeMDP[Any, Any], form: str) -> Decode:
     if form == "dict":
-        return lambda o: (
-            int(o["observation"]["observation"]),
-            int(o["observation"]["turn"]),
-            int(o["action"]),
-        )
+        # TBMDP's dict is a Dict state, so RTMDP merges its keys: one level, not nested
+        return lambda o: (int(o["observation"]), int(o["turn"]), int(o["action"]))
     layout = env.observation_layout
 
     def decode(obs: np.ndarray) -> tuple[int, ...]:

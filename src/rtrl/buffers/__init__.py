@@ -1,13 +1,24 @@
 """Replay memories (preallocated, any observation dtype) and the typed :class:`Batch`.
 
 :class:`ReplayBuffer` stores ``(obs, action, reward, next_obs, terminated, truncated)``
-transitions, samples fresh :class:`Batch` es from them and saves/loads itself as ``.npz``.
+transitions with each observation once (plus declared extra columns), samples fresh
+:class:`Batch` es from them while one writer adds, and saves/loads itself as ``.npz``;
+:class:`SharedReplayBuffer` is the same buffer in shared memory, for a writer and readers
+in other processes; :class:`BufferStore` persists a buffer incrementally for checkpoints.
 """
 
 from __future__ import annotations
 
 from rtrl.buffers.batch import Batch
 from rtrl.buffers.replay import ReplayBuffer
-from rtrl.buffers.specs import InsufficientMemoryError
+from rtrl.buffers.specs import InsufficientMemoryError, SlotLayout
+from rtrl.buffers.store import BufferDropped, BufferStore
 
-__all__ = ["Batch", "InsufficientMemoryError", "ReplayBuffer"]
+__all__ = [
+    "Batch",
+    "BufferDropped",
+    "BufferStore",
+    "InsufficientMemoryError",
+    "ReplayBuffer",
+    "SlotLayout",
+]

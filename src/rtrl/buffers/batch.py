@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import NamedTuple
 
 import torch
 
 Observation = torch.Tensor | dict[str, torch.Tensor]
+
+_NO_EXTRAS: Mapping[str, torch.Tensor] = MappingProxyType({})
 
 
 class Batch(NamedTuple):
@@ -24,6 +28,8 @@ class Batch(NamedTuple):
         terminated: ``(B,)`` float32, 1.0 where ``x_{t+1}`` is terminal (no bootstrap).
         truncated: ``(B,)`` float32, 1.0 where the episode was cut by a time limit
             (bootstrap through it; kept for diagnostics).
+        extras: ``{name: (B, *shape)}``, the per-transition columns the producer declared
+            (e.g. the real-time runtime's ``on_time`` flag); empty by default.
     """
 
     obs: Observation
@@ -32,3 +38,21 @@ class Batch(NamedTuple):
     next_obs: Observation
     terminated: torch.Tensor
     truncated: torch.Tensor
+    extras: Mapping[str, torch.Tensor] = _NO_EXTRAS
+
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> Batch:
+        """A batch of ``fn(tensor)`` for every tensor (Dict observations and extras included),
+        e.g. ``batch.map(lambda t: t.to("cuda"))``."""
+
+        def obs(value: Observation) -> Observation:
+            return {k: fn(v) for k, v in value.items()} if isinstance(value, dict) else fn(value)
+
+        return Batch(
+            obs=obs(self.obs),
+            action=fn(self.action),
+            reward=fn(self.reward),
+            next_obs=obs(self.next_obs),
+            terminated=fn(self.terminated),
+            truncated=fn(self.truncated),
+            extras={name: fn(tensor) for name, tensor in self.extras.items()},
+        )

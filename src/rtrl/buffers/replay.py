@@ -1,10 +1,32 @@
-"""Preallocated ring-buffer replay memory, sampled uniformly into typed :class:`Batch` es.
+"""Preallocated ring-buffer replay memory that stores each observation once.
 
-Storage is numpy, one ``(capacity, *shape)`` array per field, in the observation space's own
-dtype (uint8 images stay uint8, in storage and in sampled tensors; agents normalise). Actions,
-rewards and the two episode-end flags are float32. ``next_obs`` is stored explicitly, so the
-real final observation of a truncated episode is kept (docs/design.md, "Truncation").
-The ``.npz`` file format of ``save``/``load`` is in :mod:`rtrl.buffers.persistence`.
+Layout (docs/design.md, "Replay memory"): the ring has ``capacity + 1`` *slots*. Slot ``g``
+(a global index that only grows; storage row ``g % slots``) holds an observation and, when
+its ``valid`` flag is set, the transition that leaves it (action, reward, the two
+episode-end flags, the producer's extra columns). That transition's next observation is the
+observation of slot ``g + 1``. ``add(obs, a, r, next_obs, ...)`` writes ``next_obs`` into a
+new slot, and ``obs`` too unless it equals the newest stored observation (the previous
+transition's ``next_obs``: the usual case inside an episode). So inside an episode each
+transition costs one slot; the final observation of an episode, truncated or terminated,
+stays in a slot of its own that holds no transition, apart from the next episode's first
+observation; and a transition that does not continue the previous one (a new episode, a
+stream of unrelated transitions) costs one slot more. A buffer holds ``capacity``
+transitions of one unbroken stream, one fewer per episode end it holds, and never fewer
+than half of ``capacity`` (what storing ``obs`` and ``next_obs`` apart would cost).
+
+Sampling draws uniformly among the held transitions; a sampled next observation is always
+that of the same episode (an episode's last transition has its own final-observation slot)
+and always written (wrap-around included: writing slot ``g`` first clears the transition of
+the slot it overwrites, ``g - slots``).
+
+One writer, concurrent readers (the real-time runtime's actor and learner): ``add`` writes
+the rows, then publishes the new number of written slots (``head``); ``sample`` draws only
+below ``head`` and, after gathering, re-reads how far the writer has begun (``begin``) and
+redraws any row the writer may have overwritten meanwhile. Counters are numpy ``int64``
+stored after the rows they describe. In one process the GIL orders them; across processes
+(:class:`~rtrl.buffers.shared.SharedReplayBuffer`) the protocol relies on stores and loads
+each staying in program order, which x86-64 guarantees (total store order); see
+docs/design.md for weakly ordered CPUs. Only one thread or process may call ``add``.
 """
 
 from __future__ import annotations
@@ -23,36 +45,39 @@ from rtrl.buffers.specs import (
     FLAT_KEY,
     SCALAR_DTYPE,
     FieldSpec,
-    action_dim,
+    SlotLayout,
     check_fits_in_memory,
-    observation_specs,
-    transition_bytes,
 )
+
+#: Positions in the counters array: slots written and published, the highest slot whose
+#: write has begun (-1: none), and the number of held transitions.
+HEAD, BEGIN, SIZE = 0, 1, 2
+_COUNTERS = 3
+#: Rejection rounds before a reader re-reads ``head`` (only a racing writer needs more).
+_MAX_ROUNDS = 64
 
 
 class ReplayBuffer:
     """Fixed-capacity replay memory of ``(x_t, a_t, r_t, x_{t+1}, terminated, truncated)``.
 
-    When full, each ``add`` overwrites the oldest transition. ``sample`` draws uniformly with
-    replacement using the buffer's own seeded ``numpy.random.Generator``, whose state is saved
-    with the contents, so a loaded buffer continues with exactly the samples the original
-    would have drawn.
-
-    Sampled batches are *fresh* tensors: they never alias the storage nor each other, so a
-    batch stays valid after later ``add``/``sample`` calls (prefetching, keeping a batch for
-    logging, comparing two batches are all safe). Measured against gathering into reused
-    preallocated outputs, that costs about 10 µs per ``sample(256)``; each field is gathered
-    by one ``ndarray.take``.
+    ``sample`` draws uniformly with replacement using the buffer's own seeded
+    ``numpy.random.Generator``, whose state is saved with the contents, so a loaded buffer
+    continues with exactly the samples the original would have drawn. Sampled batches are
+    fresh tensors: they never alias the storage nor each other.
 
     Example:
         >>> import numpy as np
         >>> from gymnasium import spaces
-        >>> obs_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        >>> obs_space = spaces.Box(-10.0, 10.0, (3,), np.float32)
         >>> buffer = ReplayBuffer(obs_space, spaces.Box(-1.0, 1.0, (2,)), capacity=100)
-        >>> buffer.add(np.zeros(3), np.ones(2), 1.0, np.ones(3), False, True)
+        >>> x = [np.full(3, t, np.float32) for t in range(4)]
+        >>> for t in range(3):  # one episode of three steps, truncated at the end
+        ...     buffer.add(x[t], np.ones(2), 1.0, x[t + 1], False, t == 2)
+        >>> len(buffer), buffer.slots_used  # four observations, each stored once
+        (3, 4)
         >>> batch = buffer.sample(4)
-        >>> tuple(batch.obs.shape), tuple(batch.action.shape), batch.truncated.tolist()
-        ((4, 3), (4, 2), [1.0, 1.0, 1.0, 1.0])
+        >>> bool((batch.next_obs == batch.obs + 1).all())
+        True
     """
 
     def __init__(
@@ -63,67 +88,91 @@ class ReplayBuffer:
         *,
         device: str | torch.device = "cpu",
         seed: int = 0,
+        extras: Mapping[str, Any] | None = None,
     ) -> None:
         """Validates the spaces, refuses a capacity that cannot fit, then preallocates.
 
         Args:
             observation_space: Box/Discrete/MultiDiscrete/MultiBinary, or a flat Dict of those.
             action_space: a Box; actions are stored flattened, as float32 ``(action_dim,)``.
-            capacity: the number of transitions kept (positive int).
+            capacity: transitions held when the stream is unbroken (positive int).
             device: where sampled tensors go.
             seed: seed of the sampling generator (the run derives it from the run seed).
+            extras: per-transition columns the producer adds, ``{name: (shape, dtype)}``,
+                e.g. ``{"on_time": ((), bool)}``; sampled into ``Batch.extras``.
 
         Raises:
-            ValueError: for a bad capacity or an unsupported space.
+            ValueError: for a bad capacity, an unsupported space or a bad extra column.
             InsufficientMemoryError: if the storage would exceed ``MEMORY_FRACTION`` of the
                 available memory (the message suggests a capacity that fits).
         """
         capacity = _positive_int(capacity, "capacity")
-        self._obs_specs = observation_specs(observation_space)
-        self._act_dim = action_dim(action_space)
+        self.layout = SlotLayout.of(observation_space, action_space, extras)
         self._act_shape = tuple(action_space.shape or ())
         self._is_dict = isinstance(observation_space, spaces.Dict)
-        check_fits_in_memory(capacity, transition_bytes(self._obs_specs, self._act_dim))
         self._capacity = capacity
+        self._slots = capacity + 1
         self.device = torch.device(device)
         self._rng = np.random.default_rng(seed)
-        # np.zeros maps fresh zero pages lazily: memory is only touched as the buffer fills.
-        self._obs = {k: np.zeros((capacity, *s.shape), s.dtype) for k, s in self._obs_specs.items()}
-        self._next_obs = {k: np.zeros_like(a) for k, a in self._obs.items()}
-        self._action = np.zeros((capacity, self._act_dim), SCALAR_DTYPE)
-        self._reward = np.zeros(capacity, SCALAR_DTYPE)
-        self._terminated = np.zeros(capacity, SCALAR_DTYPE)
-        self._truncated = np.zeros(capacity, SCALAR_DTYPE)
-        self._pos = 0  # the slot the next transition goes to (the oldest one when full)
-        self._size = 0
+        self._columns, self._counters = self._allocate()
+        self._obs = {
+            k: self._columns[name]
+            for k, name in zip(self.layout.obs, self.layout.obs_columns(), strict=True)
+        }
+
+    def _allocate(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """The storage columns and the counters (``SharedReplayBuffer`` puts them in shared
+        memory). np.zeros maps fresh zero pages lazily: memory is touched as the ring fills."""
+        check_fits_in_memory(self.layout, self._capacity)
+        columns = {
+            name: np.zeros((self._slots, *spec.shape), spec.dtype)
+            for name, spec in self.layout.columns().items()
+        }
+        counters = np.zeros(_COUNTERS, np.int64)
+        counters[BEGIN] = -1
+        return columns, counters
 
     @staticmethod
     def estimate_bytes(
-        observation_space: spaces.Space, action_space: spaces.Space, capacity: int
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        capacity: int,
+        extras: Mapping[str, Any] | None = None,
     ) -> int:
-        """Bytes of storage a buffer with these spaces and capacity allocates."""
-        specs = observation_specs(observation_space)
-        per_transition = transition_bytes(specs, action_dim(action_space))
-        return _positive_int(capacity, "capacity") * per_transition
+        """Bytes of storage a buffer with these spaces and capacity allocates (nothing is
+        allocated: sweeps size their workers with it)."""
+        layout = SlotLayout.of(observation_space, action_space, extras)
+        return layout.buffer_bytes(_positive_int(capacity, "capacity"))
 
     @property
     def capacity(self) -> int:
-        """The maximum number of stored transitions."""
+        """Transitions held when every transition continues the previous one."""
         return self._capacity
 
     @property
     def size(self) -> int:
-        """The number of stored transitions (``min(#added, capacity)``)."""
-        return self._size
+        """The number of held transitions."""
+        return int(self._counters[SIZE])
+
+    @property
+    def slots_used(self) -> int:
+        """Slots holding an observation (at most ``capacity + 1``)."""
+        return min(int(self._counters[HEAD]), self._slots)
+
+    @property
+    def added(self) -> int:
+        """Slots written since the buffer was created (``head``; it only grows)."""
+        return int(self._counters[HEAD])
 
     def __len__(self) -> int:
-        return self._size
+        return self.size
 
     def __repr__(self) -> str:
-        layout = {k: (s.shape, str(s.dtype)) for k, s in self._obs_specs.items()}
+        layout = {k: (s.shape, str(s.dtype)) for k, s in self.layout.obs.items()}
+        extras = f", extras={list(self.layout.extras)}" if self.layout.extras else ""
         return (
-            f"ReplayBuffer(size={self._size}, capacity={self._capacity}, obs={layout}, "
-            f"action_dim={self._act_dim}, device='{self.device}')"
+            f"{type(self).__name__}(size={self.size}, capacity={self._capacity}, obs={layout}, "
+            f"action_dim={self.layout.action_dim}{extras}, device='{self.device}')"
         )
 
     def add(
@@ -134,6 +183,7 @@ class ReplayBuffer:
         next_obs: Any,
         terminated: bool,
         truncated: bool,
+        extras: Mapping[str, Any] | None = None,
     ) -> None:
         """Copies one transition into storage (later changes to the caller's arrays do nothing).
 
@@ -146,124 +196,229 @@ class ReplayBuffer:
                 ``info`` final observation), never the observation of the following ``reset``.
             terminated: ``x_{t+1}`` is terminal: the critic does not bootstrap from it.
             truncated: the episode was cut (time limit): the critic still bootstraps.
+            extras: a value for every declared extra column.
 
         Raises:
-            ValueError: on a wrong shape, missing/extra Dict keys, or a float observation for
-                an integer field. Nothing is written then.
+            ValueError: on a wrong shape, missing/extra Dict keys or extra columns, or a float
+                value for an integer field. Nothing is written then.
         """
         obs_arrays = self._as_arrays(obs, "obs")
         next_arrays = self._as_arrays(next_obs, "next_obs")
         action_array = np.asarray(action, dtype=SCALAR_DTYPE)
-        if action_array.shape not in (self._act_shape, (self._act_dim,)):
+        if action_array.shape not in (self._act_shape, (self.layout.action_dim,)):
             raise ValueError(
                 f"action has shape {action_array.shape}, expected {self._act_shape} "
-                f"or ({self._act_dim},)"
+                f"or ({self.layout.action_dim},)"
             )
-        i = self._pos
-        for key, array in obs_arrays.items():
-            self._obs[key][i] = array  # item assignment copies: no aliasing of caller arrays
-            self._next_obs[key][i] = next_arrays[key]
-        self._action[i] = action_array.reshape(self._act_dim)
-        self._reward[i] = reward
-        self._terminated[i] = bool(terminated)
-        self._truncated[i] = bool(truncated)
-        self._pos = (i + 1) % self._capacity
-        self._size = min(self._size + 1, self._capacity)
+        extra_arrays = self._extra_arrays(extras)
+        counters, slots = self._counters, self._slots
+        head = int(counters[HEAD])
+        continues = head > 0 and all(
+            np.array_equal(array, self._obs[key][(head - 1) % slots])
+            for key, array in obs_arrays.items()
+        )
+        g = head - 1 if continues else head  # the slot of this transition
+        counters[BEGIN] = g + 1  # readers redraw rows of the slots about to be overwritten
+        if not continues:
+            self._claim(g)
+            for key, array in obs_arrays.items():
+                self._obs[key][g % slots] = array  # item assignment copies
+        self._claim(g + 1)
+        row, columns = g % slots, self._columns
+        columns["action"][row] = action_array.reshape(self.layout.action_dim)
+        columns["reward"][row] = reward
+        columns["terminated"][row] = bool(terminated)
+        columns["truncated"][row] = bool(truncated)
+        for name, array in extra_arrays.items():
+            columns[f"extra.{name}"][row] = array
+        for key, array in next_arrays.items():
+            self._obs[key][(g + 1) % slots] = array
+        columns["valid"][row] = True
+        counters[SIZE] += 1
+        counters[HEAD] = g + 2  # published last: everything below is complete
+
+    def _claim(self, g: int) -> None:
+        """Before slot ``g`` is written: the transition it overwrites (``g - slots``) goes."""
+        row = g % self._slots
+        if self._columns["valid"][row]:
+            self._columns["valid"][row] = False
+            self._counters[SIZE] -= 1
 
     def sample(self, batch_size: int) -> Batch:
-        """Draws ``batch_size`` stored transitions uniformly, with replacement.
+        """Draws ``batch_size`` held transitions uniformly, with replacement.
 
         Returns:
             A :class:`Batch` of fresh tensors on ``device``: ``obs``/``next_obs``
             ``(B, *obs_shape)`` in the stored dtype (dicts for Dict spaces), ``action``
-            ``(B, action_dim)``, ``reward``/``terminated``/``truncated`` ``(B,)``, float32.
+            ``(B, action_dim)``, ``reward``/``terminated``/``truncated`` ``(B,)``, float32,
+            ``extras`` ``{name: (B, *shape)}`` in the declared dtypes.
 
         Raises:
             ValueError: if the buffer is empty or ``batch_size`` is not a positive int.
         """
         batch_size = _positive_int(batch_size, "batch_size")
-        if self._size == 0:
-            raise ValueError("cannot sample from an empty ReplayBuffer: add transitions first")
-        # Slots [0, size) are exactly the stored transitions, before and after wrap-around.
-        idx = self._rng.integers(0, self._size, size=batch_size)
+        rows = self._sample_rows(batch_size)
+        obs = {
+            key: rows[name]
+            for key, name in zip(self.layout.obs, self.layout.obs_columns(), strict=True)
+        }
+        next_obs = {
+            key: rows["next." + name]
+            for key, name in zip(self.layout.obs, self.layout.obs_columns(), strict=True)
+        }
         return Batch(
-            obs=self._gather_obs(self._obs, idx),
-            action=self._gather(self._action, idx),
-            reward=self._gather(self._reward, idx),
-            next_obs=self._gather_obs(self._next_obs, idx),
-            terminated=self._gather(self._terminated, idx),
-            truncated=self._gather(self._truncated, idx),
+            obs=self._to_obs(obs),
+            action=self._tensor(rows["action"]),
+            reward=self._tensor(rows["reward"]),
+            next_obs=self._to_obs(next_obs),
+            terminated=self._tensor(rows["terminated"].astype(SCALAR_DTYPE)),
+            truncated=self._tensor(rows["truncated"].astype(SCALAR_DTYPE)),
+            extras={name: self._tensor(rows[f"extra.{name}"]) for name in self.layout.extras},
         )
+
+    def _sample_rows(self, n: int) -> dict[str, np.ndarray]:
+        """Gathers ``n`` uniformly drawn held transitions; rows that a concurrent writer
+        began to overwrite while they were gathered are drawn again."""
+        result: dict[str, np.ndarray] | None = None
+        todo = np.arange(n)
+        while todo.size:
+            g = self._draw(todo.size)
+            part = self._gather(g)
+            intact = g + self._slots > int(self._counters[BEGIN])  # read after the gather
+            if result is None:
+                result = part
+            else:
+                for name, rows in part.items():
+                    result[name][todo[intact]] = rows[intact]
+            todo = todo[~intact]
+        assert result is not None
+        return result
+
+    def _draw(self, n: int) -> np.ndarray:
+        """``n`` global slots of held transitions, uniformly, by rejection of the slots that
+        hold none (final observations, the newest slot)."""
+        valid = self._columns["valid"]
+        while True:
+            head = int(self._counters[HEAD])
+            low, high = max(0, head - self._slots), head - 1
+            if self.size == 0 or high <= low:
+                raise ValueError("cannot sample from an empty ReplayBuffer: add transitions first")
+            g = self._rng.integers(low, high, size=n)
+            ok = valid.take(g % self._slots)
+            for _ in range(_MAX_ROUNDS):
+                if ok.all():
+                    return g
+                redo = np.flatnonzero(~ok)
+                g[redo] = self._rng.integers(low, high, size=redo.size)
+                ok[redo] = valid.take(g[redo] % self._slots)
+
+    def _gather(self, g: np.ndarray) -> dict[str, np.ndarray]:
+        """Rows of slots ``g``: every transition column, the observations and, under
+        ``next.<name>``, the observations of the next slots."""
+        # ndarray.take allocates the result and gathers into it in one C call (measured
+        # faster than fancy indexing and than take(out=...) into reused arrays).
+        row = g % self._slots
+        next_row = (g + 1) % self._slots
+        rows = {name: array.take(row, axis=0) for name, array in self._columns.items()}
+        for name in self.layout.obs_columns():
+            rows["next." + name] = self._columns[name].take(next_row, axis=0)
+        return rows
+
+    def contents(self) -> dict[str, Any]:
+        """Every held transition as numpy arrays, oldest first (copies).
+
+        Returns ``{"obs", "action", "reward", "next_obs", "terminated", "truncated",
+        "extras"}``; ``obs``/``next_obs`` are dicts for Dict spaces, ``extras`` a dict.
+        """
+        head = int(self._counters[HEAD])
+        g = np.arange(max(0, head - self._slots), max(head - 1, 0))
+        g = g[self._columns["valid"].take(g % self._slots)]
+        rows = self._gather(g)
+        names = self.layout.obs_columns()
+        return {
+            "obs": self._obs_dict(
+                {k: rows[n] for k, n in zip(self.layout.obs, names, strict=True)}
+            ),
+            "action": rows["action"],
+            "reward": rows["reward"],
+            "next_obs": self._obs_dict(
+                {k: rows["next." + n] for k, n in zip(self.layout.obs, names, strict=True)}
+            ),
+            "terminated": rows["terminated"],
+            "truncated": rows["truncated"],
+            "extras": {name: rows[f"extra.{name}"] for name in self.layout.extras},
+        }
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Writes the stored transitions, position, capacity, layout and RNG state to ``path``.
+        """Writes the held slots, counters and RNG state to one ``.npz`` file at ``path``.
 
-        The file is an uncompressed ``.npz`` written exactly at ``path`` (no suffix added);
-        only the filled part is saved. The layout is described in :mod:`rtrl.buffers.persistence`.
+        Only the written slots are saved (no suffix is added to ``path``). Checkpoints of a
+        training run use :class:`~rtrl.buffers.persistence.BufferStore`, which writes only
+        what was added since the previous checkpoint.
         """
-        meta = persistence.BufferMeta(
-            self._capacity, self._size, self._pos, dict(self._rng.bit_generator.state)
-        )
-        persistence.save(path, self._fields(), meta)
+        persistence.save_snapshot(path, self)
 
     def load(self, path: str | os.PathLike[str]) -> None:
-        """Replaces contents, position and RNG state with those saved at ``path``.
+        """Replaces contents, counters and RNG state with those saved at ``path``.
 
-        After loading, ``add`` and ``sample`` continue exactly as in the buffer that was saved.
+        Reads files of :meth:`save` and of rtrl 0.1/0.2 (``obs`` and ``next_obs`` stored
+        apart: their transitions are added again in order). After loading, ``add`` and
+        ``sample`` continue exactly as in the buffer that was saved.
 
         Raises:
             FileNotFoundError: if there is no file at ``path``.
             ValueError: naming the mismatch (capacity, observation layout, action size), with
-                the buffer unchanged; or naming the path, for a corrupt or truncated file, with
-                the buffer unchanged if the metadata is unreadable and left empty if the
-                damage is in the transition data.
+                the buffer unchanged; or naming the path, for a corrupt or truncated file.
         """
-        with persistence.SavedBuffer(path, self._fields(), self._capacity) as saved:
-            self._pos = self._size = 0  # empty until every field has been read back
-            saved.copy_into(self._fields())
-            self._pos, self._size = saved.meta.pos, saved.meta.size
-            self._rng.bit_generator.state = saved.meta.rng_state
+        persistence.load_snapshot(path, self)
 
-    def _fields(self) -> dict[str, np.ndarray]:
-        """All storage arrays by a stable name (``obs``, or ``obs.<key>`` for Dict spaces)."""
-        fields = {f"obs.{k}" if k else "obs": a for k, a in self._obs.items()}
-        fields |= {f"next_obs.{k}" if k else "next_obs": a for k, a in self._next_obs.items()}
-        fields |= {
-            "action": self._action,
-            "reward": self._reward,
-            "terminated": self._terminated,
-            "truncated": self._truncated,
-        }
-        return fields
+    def clear(self) -> None:
+        """Forgets every transition (the storage and the generator's state are kept)."""
+        self._columns["valid"][:] = False
+        self._counters[:] = (0, -1, 0)
 
     def _as_arrays(self, obs: Any, name: str) -> dict[str, np.ndarray]:
         """Views ``obs`` as ``{key: array}`` and checks it against the layout (no copy yet)."""
+        specs = self.layout.obs
         if not self._is_dict:
             items: Mapping[str, Any] = {FLAT_KEY: obs}
-        elif not isinstance(obs, Mapping) or obs.keys() != self._obs_specs.keys():
+        elif not isinstance(obs, Mapping) or obs.keys() != specs.keys():
             got = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
-            raise ValueError(f"{name} must be a dict with keys {list(self._obs_specs)}, got {got}")
+            raise ValueError(f"{name} must be a dict with keys {list(specs)}, got {got}")
         else:
             items = obs
-        arrays = {key: np.asarray(items[key]) for key in self._obs_specs}
+        arrays = {key: np.asarray(items[key]) for key in specs}
         for key, array in arrays.items():
-            _check_entry(array, self._obs_specs[key], f"{name}[{key!r}]" if key else name)
+            _check_entry(array, specs[key], f"{name}[{key!r}]" if key else name)
         return arrays
 
-    def _gather(self, storage: np.ndarray, idx: np.ndarray) -> torch.Tensor:
-        """Rows ``idx`` of ``storage`` as a fresh ``(B, *row_shape)`` tensor on the device."""
-        # ndarray.take allocates the result and gathers into it in one C call: measured faster
-        # here than np.take(..., out=preallocated) (wrapper and out/mode handling) and than
-        # fancy indexing; torch.from_numpy then shares that memory without copying.
-        tensor = torch.from_numpy(storage.take(idx, axis=0))
+    def _extra_arrays(self, extras: Mapping[str, Any] | None) -> dict[str, np.ndarray]:
+        declared = self.layout.extras
+        given = dict(extras or {})
+        if given.keys() != declared.keys():
+            raise ValueError(
+                f"extras must give exactly the declared columns {sorted(declared)}, "
+                f"got {sorted(given)}"
+            )
+        arrays = {name: np.asarray(value) for name, value in given.items()}
+        for name, array in arrays.items():
+            _check_entry(array, declared[name], f"extras[{name!r}]")
+        return arrays
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        """A fresh gathered array as a tensor on the device (no copy on the CPU)."""
+        tensor = torch.from_numpy(array)
         # A pageable CPU source is consumed before .to() returns, so no copy can be in flight
         # when the array is freed; pinned staging would be a further CUDA-only speed-up.
         return tensor if self.device.type == "cpu" else tensor.to(self.device)
 
-    def _gather_obs(self, storage: dict[str, np.ndarray], idx: np.ndarray) -> Observation:
+    def _to_obs(self, arrays: dict[str, np.ndarray]) -> Observation:
         if not self._is_dict:
-            return self._gather(storage[FLAT_KEY], idx)
-        return {key: self._gather(array, idx) for key, array in storage.items()}
+            return self._tensor(arrays[FLAT_KEY])
+        return {key: self._tensor(array) for key, array in arrays.items()}
+
+    def _obs_dict(self, arrays: dict[str, np.ndarray]) -> Any:
+        return arrays if self._is_dict else arrays[FLAT_KEY]
 
 
 def _positive_int(value: object, name: str) -> int:

@@ -1,17 +1,20 @@
-"""What a replay memory stores per transition: array layouts derived from spaces, and their size.
+"""What a replay memory stores per slot: array layouts derived from spaces, and their size.
 
-A :class:`FieldSpec` is the per-transition shape and numpy dtype of one stored array. The
-observation layout is a dict of them (one entry under the key ``""`` for a non-Dict space),
-which the buffer turns into preallocated ``(capacity, *shape)`` arrays. The memory estimate
-the available-memory probe and the refusal live here too, so that a buffer can be refused *before*
-anything is allocated (docs/design.md, "Bad input").
+A :class:`FieldSpec` is the per-entry shape and numpy dtype of one stored column. The
+observation layout is a dict of them (one entry under the key ``""`` for a non-Dict space);
+a :class:`SlotLayout` adds the transition columns and the producer's extra columns, and the
+buffer turns it into preallocated ``(slots, *shape)`` arrays. The memory estimate, the
+available-memory probe and the refusal live here too, so that a buffer can be sized and
+refused *before* anything is allocated (docs/design.md, "Bad input").
 """
 
 from __future__ import annotations
 
 import math
 import os
-from typing import NamedTuple
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -105,10 +108,96 @@ def action_dim(space: spaces.Space) -> int:
     return math.prod(space.shape)
 
 
-def transition_bytes(obs_specs: dict[str, FieldSpec], act_dim: int) -> int:
-    """Bytes one stored transition takes: ``obs`` and ``next_obs``, action, reward and two flags."""
-    obs_bytes = sum(spec.nbytes() for spec in obs_specs.values())
-    return 2 * obs_bytes + (act_dim + 3) * SCALAR_DTYPE.itemsize
+#: Stored dtype of the episode-end flags and of the "holds a transition" flag of a slot.
+FLAG_DTYPE = np.dtype(np.bool_)
+
+
+def extra_specs(extras: Mapping[str, Any] | None) -> dict[str, FieldSpec]:
+    """Per-transition columns a producer declares, as ``{name: FieldSpec}``.
+
+    Args:
+        extras: ``{name: (shape, dtype)}`` (or a :class:`FieldSpec`), e.g.
+            ``{"on_time": ((), bool), "applied": ((6,), np.float32)}``; ``None`` for none.
+
+    Raises:
+        ValueError: for a name that is not a non-empty str, or a bad shape or dtype.
+    """
+    result: dict[str, FieldSpec] = {}
+    for name, declared in (extras or {}).items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"extra column names must be non-empty strs, got {name!r}")
+        try:
+            shape, dtype = declared
+            spec = FieldSpec(tuple(int(d) for d in shape), np.dtype(dtype))
+            if any(d < 0 for d in spec.shape) or spec.dtype.hasobject:
+                raise ValueError
+            torch.from_numpy(np.empty(0, dtype=spec.dtype))
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"extra column {name!r} must be declared as (shape, dtype) with a numeric "
+                f"numpy dtype, e.g. ((), bool) or ((6,), np.float32), got {declared!r}"
+            ) from None
+        result[name] = spec
+    return result
+
+
+@dataclass(frozen=True)
+class SlotLayout:
+    """What one slot of the ring stores: an observation and the transition that leaves it.
+
+    A transition's next observation is the observation of the next slot, so each
+    observation is stored once (rtrl.buffers.replay). Columns, by stable name:
+    ``obs`` (``obs.<key>`` for Dict spaces), ``action``, ``reward``, ``terminated``,
+    ``truncated``, ``valid`` (the slot holds a complete transition) and ``extra.<name>``.
+
+    Attributes:
+        obs: observation layout, ``{key: FieldSpec}`` (``{FLAT_KEY: ...}`` for non-Dict).
+        action_dim: float32 entries of one (flattened) action.
+        extras: producer-declared per-transition columns.
+    """
+
+    obs: dict[str, FieldSpec]
+    action_dim: int
+    extras: dict[str, FieldSpec] = field(default_factory=dict)
+
+    @classmethod
+    def of(
+        cls,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        extras: Mapping[str, Any] | None = None,
+    ) -> SlotLayout:
+        """The layout for these spaces (raises ValueError naming an unsupported space)."""
+        return cls(
+            observation_specs(observation_space), action_dim(action_space), extra_specs(extras)
+        )
+
+    def obs_columns(self) -> dict[str, FieldSpec]:
+        """Observation columns by stored name."""
+        return {f"obs.{k}" if k else "obs": spec for k, spec in self.obs.items()}
+
+    def transition_columns(self) -> dict[str, FieldSpec]:
+        """Columns of the transition that leaves a slot, by stored name."""
+        return {
+            "action": FieldSpec((self.action_dim,), SCALAR_DTYPE),
+            "reward": FieldSpec((), SCALAR_DTYPE),
+            "terminated": FieldSpec((), FLAG_DTYPE),
+            "truncated": FieldSpec((), FLAG_DTYPE),
+            "valid": FieldSpec((), FLAG_DTYPE),
+            **{f"extra.{name}": spec for name, spec in self.extras.items()},
+        }
+
+    def columns(self) -> dict[str, FieldSpec]:
+        """Every stored column, observation columns first."""
+        return self.obs_columns() | self.transition_columns()
+
+    def slot_bytes(self) -> int:
+        """Bytes of one slot: one observation, one action, reward, three flags, extras."""
+        return sum(spec.nbytes() for spec in self.columns().values())
+
+    def buffer_bytes(self, capacity: int) -> int:
+        """Bytes of a buffer of ``capacity`` transitions: ``capacity + 1`` slots."""
+        return (capacity + 1) * self.slot_bytes()
 
 
 def available_memory_bytes() -> int | None:
@@ -130,22 +219,33 @@ def available_memory_bytes() -> int | None:
         return None
 
 
-def check_fits_in_memory(capacity: int, per_transition: int) -> None:
-    """Refuses, before allocating, ``capacity`` transitions that exceed the memory budget.
+def check_fits_in_memory(
+    layout: SlotLayout, capacity: int, available: int | None = None, where: str = "memory"
+) -> None:
+    """Refuses, before allocating, a buffer of ``capacity`` that exceeds the memory budget.
+
+    Args:
+        layout: what one slot stores.
+        capacity: transitions the buffer is to hold.
+        available: bytes available; default :func:`available_memory_bytes` (None: unknown,
+            nothing is checked).
+        where: what ``available`` measures, for the message (``memory``, ``/dev/shm``).
 
     Raises:
         InsufficientMemoryError: with the needed and available sizes and the largest
             capacity that fits in ``MEMORY_FRACTION`` of the available memory.
     """
-    available = available_memory_bytes()
+    if available is None:
+        available = available_memory_bytes()
     if available is None:  # unknown platform: allocate and let the OS decide
         return
-    needed = capacity * per_transition
+    needed = layout.buffer_bytes(capacity)
     budget = int(available * MEMORY_FRACTION)
     if needed > budget:
+        per_slot = layout.slot_bytes()
         raise InsufficientMemoryError(
             f"a replay buffer of capacity {capacity:,} needs {needed / 2**30:,.2f} GiB "
-            f"({per_transition:,} bytes per transition), but only {available / 2**30:,.2f} GiB "
-            f"of memory is available (at most {MEMORY_FRACTION:.0%} of it may be used); "
-            f"use capacity <= {budget // per_transition:,}"
+            f"({per_slot:,} bytes per transition), but only {available / 2**30:,.2f} GiB "
+            f"of {where} is available (at most {MEMORY_FRACTION:.0%} of it may be used); "
+            f"use capacity <= {max(budget // per_slot - 1, 0):,}"
         )

@@ -65,7 +65,7 @@ def random_batch(
         terminated=(torch.rand(size, generator=g) < 0.05).float(),
         truncated=torch.zeros(size),
     )
-    return Batch(*(t.to(device) for t in batch))  # type: ignore[union-attr]
+    return batch.map(lambda t: t.to(device))
 
 
 def update_call(model: Any) -> Callable[[], Any]:

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 
 import rtrl
-from rtrl.training.run_dir import fsync_path
+from rtrl.durable import fsync_path
 
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)

@@ -37,6 +37,7 @@ import torch
 
 from rtrl.agents import Agent
 from rtrl.buffers import ReplayBuffer
+from rtrl.durable import write_json_atomic
 from rtrl.envs import derive_seed, make_env
 from rtrl.nn.runtime import keep_freed_memory
 from rtrl.training.checkpoint import (
@@ -53,7 +54,7 @@ from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
-from rtrl.training.run_dir import RunDir, RunDirError, config_differences, write_json_atomic
+from rtrl.training.run_dir import RunDir, RunDirError, config_differences
 from rtrl.training.spec import AGENTS, RunSpec, SpecError
 from rtrl.training.state import LoopState
 from rtrl.training.threads import FixedThreads, ThreadTuner, choose_threads, single_threaded_numpy

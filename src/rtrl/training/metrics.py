@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from rtrl.training.run_dir import fsync_path
+from rtrl.durable import fsync_path
 
 BASE_COLUMNS = ("step", "phase", "return_mean", "return_std", "episodes", "length_mean")
 TIME_COLUMNS = ("time_elapsed_s", "time_steps_per_s", "time_threads")

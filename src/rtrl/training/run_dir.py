@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from rtrl.durable import write_json_atomic
+
 CONFIG_FILE = "config.json"
 _JSON_TYPES = {list: "array", str: "string", int: "number", float: "number", bool: "true/false"}
 
@@ -116,29 +118,6 @@ class RunDir:
         """Write config.json (atomically) and versions.json beside it."""
         write_json_atomic(self.config, config)
         write_json_atomic(self.root / "versions.json", environment_versions())
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` durably: a temporary file, fsync, one rename, fsync the folder.
-
-    After a crash or a power loss ``path`` holds either the old or the new contents, whole.
-    """
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as handle:
-        handle.write(json.dumps(data, indent=2, sort_keys=True) + "\n")
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-    fsync_path(path.parent)
-
-
-def fsync_path(path: Path) -> None:
-    """Flush a file's contents, or a folder's entries, to the disk."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def config_differences(

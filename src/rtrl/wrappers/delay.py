@@ -1,9 +1,10 @@
 """``ActionDelay``: the k-step action delay; ``RealTimeMDP`` is its ``k = 1`` case.
 
 One implementation holds the queue of pending actions, builds the observation
-``s ⊕ a_1 ⊕ … ⊕ a_k`` (flat) or ``{"observation": s, "action": (a_1, …, a_k)}`` (dict) and
-exposes its :class:`~rtrl.wrappers.layout.ObservationLayout`. ``RealTimeMDP``
-(:mod:`rtrl.wrappers.rtmdp`) only fixes ``k = 1``.
+``s ⊕ a_1 ⊕ … ⊕ a_k`` (flat) or a one-level dict (``{"observation": s, "action": (a_1, …,
+a_k)}``, or a ``Dict`` state's own keys followed by ``"action"``) and exposes its
+:class:`~rtrl.wrappers.layout.ObservationLayout`. ``RealTimeMDP`` (:mod:`rtrl.wrappers.rtmdp`)
+only fixes ``k = 1``.
 """
 
 from __future__ import annotations
@@ -21,11 +22,14 @@ from rtrl.wrappers.spaces import (
     ActionSpace,
     Form,
     check_action_space,
+    check_dict_key,
     check_form,
     check_state_space,
     chosen_action,
     concat_boxes,
     default_initial_action,
+    dict_form,
+    dict_form_space,
     flat_box,
     flat_dim,
     flatten,
@@ -67,11 +71,16 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
     * ``"dict"``: ``{"observation": s, "action": pending}`` with native sub-spaces; for
       ``k = 1`` ``pending`` is an element of the action space, for ``k > 1`` the actions are
       stacked on axis 0 (Box: ``(k, *shape)``; Discrete: a ``MultiDiscrete`` of ``k``).
+      A ``Dict`` state is merged rather than nested: its own keys, in its order, then
+      ``"action"`` (``{**s, "action": pending}``), so the observation stays one level deep
+      (as replay buffers and Stable-Baselines3's ``MultiInputPolicy`` need). A ``Dict`` state
+      with a key ``"action"`` is refused (``ValueError``): rename that key first, or use the
+      flat form.
 
     ``observation_layout`` (read it with ``env.get_wrapper_attr("observation_layout")``)
     gives the slices of ``s`` and of the pending actions in the flat vector; in the dict form
-    they index ``flatten(obs["observation"]) ⊕ flatten(obs["action"])``, which is
-    ``gymnasium.spaces.flatten(env.observation_space, obs)``. For ``k = 0`` it describes the
+    they index ``gymnasium.spaces.flatten(env.observation_space, obs)``, which is ``flatten(s)
+    ⊕ flatten(pending)`` since the state's keys come first. For ``k = 0`` it describes the
     flattened unchanged observation with ``num_actions = 0``.
 
     Example:
@@ -109,13 +118,16 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
         Raises:
             TypeError: if ``k`` is not an int.
             ValueError: for a negative ``k``, an unknown ``observation`` form, an unsupported
-                space, an unbounded Box action space without ``initial_action``, or an
+                space, a ``Dict`` state with a key ``"action"`` in the dict form (``k ≥ 1``),
+                an unbounded Box action space without ``initial_action``, or an
                 ``initial_action`` outside the action space.
         """
         k = check_k(k)
         form = check_form(observation)
         action_space = check_action_space(env.action_space)
         check_state_space(env.observation_space, form)
+        if form == "dict" and k > 0:
+            check_dict_key(env.observation_space, "action", type(self).__name__)
         if initial_action is not None:
             c = validate_initial_action(action_space, initial_action)
         else:  # k = 0 never uses c, so an unbounded Box needs none there
@@ -139,7 +151,7 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
     def _augmented_space(self, state_space: spaces.Space[Any]) -> spaces.Space[Any]:
         if self.form == "dict":
             pending = stacked_space(self._env_action_space, self.k)
-            return spaces.Dict([("observation", state_space), ("action", pending)])
+            return dict_form_space(state_space, "action", pending)
         return concat_boxes([flat_box(state_space)] + [flat_box(self._env_action_space)] * self.k)
 
     def reset(
@@ -170,10 +182,8 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
     def _observe(self, state: ObsType) -> Any:
         """``s ⊕ pending`` in the chosen form; never aliases the stored actions."""
         if self.form == "dict":
-            return {
-                "observation": state,
-                "action": stack_actions(self._env_action_space, list(self._pending)),
-            }
+            pending = stack_actions(self._env_action_space, list(self._pending))
+            return dict_form(self.env.observation_space, state, "action", pending)
         parts = [flatten(self.env.observation_space, state)]
         parts += [flatten(self._env_action_space, action) for action in self._pending]
         return np.concatenate(parts)

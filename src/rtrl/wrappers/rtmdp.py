@@ -31,9 +31,13 @@ class RealTimeMDP(ActionDelay[ActType, ObsType]):
 
     Forms: ``"flat"`` (default) is a float32 ``Box`` ``s ⊕ a`` with Discrete parts one-hot
     (usable by any Gymnasium learner, Stable-Baselines3 included); ``"dict"`` is
-    ``{"observation": s, "action": a}`` with the native sub-spaces. ``observation_layout``
-    (``env.get_wrapper_attr("observation_layout")``) holds the slices of ``s`` and ``a``; in
-    the dict form they index ``gymnasium.spaces.flatten(env.observation_space, obs)``.
+    ``{"observation": s, "action": a}`` with the native sub-spaces. A ``Dict`` state is
+    merged, not nested: its own keys in its order, then ``"action"`` (``{**s, "action": a}``),
+    one level deep as replay buffers and Stable-Baselines3's ``MultiInputPolicy`` need; a
+    ``Dict`` state that has a key ``"action"`` is refused (rename it, or use the flat form).
+    ``observation_layout`` (``env.get_wrapper_attr("observation_layout")``) holds the slices
+    of ``s`` and ``a``; in the dict form they index
+    ``gymnasium.spaces.flatten(env.observation_space, obs)`` (the state's keys come first).
 
     Vectorised, one line (each sub-env gets its own wrapper)::
 
@@ -68,6 +72,13 @@ class RealTimeMDP(ActionDelay[ActType, ObsType]):
         ... )
         >>> envs.observation_space.shape
         (2, 4)
+        >>> timed = gym.wrappers.TimeAwareObservation(gym.make("Pendulum-v1"), flatten=False)
+        >>> env = RealTimeMDP(timed, observation="dict")  # a Dict state: keys merged
+        >>> list(env.observation_space)
+        ['obs', 'time', 'action']
+        >>> obs, info = env.reset(seed=0)
+        >>> list(obs), obs["time"], obs["action"]  # s_0's own parts, then c
+        (['obs', 'time', 'action'], array([0], dtype=int32), array([0.], dtype=float32))
     """
 
     def __init__(
@@ -86,9 +97,10 @@ class RealTimeMDP(ActionDelay[ActType, ObsType]):
             observation: ``"flat"`` (float32 vector ``s ⊕ a``) or ``"dict"``.
 
         Raises:
-            ValueError: for an unknown ``observation`` form, an unsupported space, an
-                unbounded Box action space without ``initial_action``, or an
-                ``initial_action`` outside the action space.
+            ValueError: for an unknown ``observation`` form, an unsupported space, a
+                ``Dict`` state with a key ``"action"`` in the dict form, an unbounded Box
+                action space without ``initial_action``, or an ``initial_action`` outside
+                the action space.
         """
         # Recorded first, so ActionDelay's own record (with k) is ignored and
         # gym.make(env.spec) calls RealTimeMDP(env, initial_action, observation).

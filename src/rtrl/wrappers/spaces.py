@@ -6,6 +6,10 @@ their ``start``), ``MultiBinary`` parts raveled, ``Tuple``/``Dict`` parts concat
 space's order. Wrappers build their flat observation by concatenating such encodings, so
 ``flatten(wrapper.observation_space, obs)`` of the dict form equals the flat form.
 
+The *dict* form of a wrapper is a one-level ``Dict`` (:func:`dict_form_space`): a ``Dict``
+state's own keys followed by the wrapper's key (``"action"``, ``"turn"``), any other state
+under ``"observation"``; a state key that clashes with the wrapper's is refused.
+
 Actions: the wrappers support ``Box`` and ``Discrete`` action spaces. Chosen actions are cast
 to the action dtype and validated here; ``Box`` actions are clipped into the space.
 """
@@ -61,6 +65,49 @@ def check_state_space(space: spaces.Space[Any], form: Form) -> None:
             f"observation space {space!r} cannot be flattened, so no observation layout "
             "exists for it; wrap it into a flattenable space first"
         )
+
+
+def check_dict_key(space: spaces.Space[Any], key: str, wrapper: str) -> None:
+    """Raise ``ValueError`` if ``space`` is a ``Dict`` that already has the key ``key``.
+
+    The dict form merges a Dict state's keys with the one key ``key`` that ``wrapper`` adds
+    (see :func:`dict_form_space`), so the two must not clash.
+    """
+    if isinstance(space, spaces.Dict) and key in space.spaces:
+        raise ValueError(
+            f"observation space {space!r} has a key {key!r}, which the dict form of {wrapper} "
+            "adds next to the state's keys; rename that key (e.g. with a Gymnasium observation "
+            "wrapper such as gymnasium.wrappers.TransformObservation) or use observation='flat'"
+        )
+
+
+def dict_form_space(
+    state_space: spaces.Space[Any], key: str, extra: spaces.Space[Any]
+) -> spaces.Dict:
+    """The one-level ``Dict`` of a dict-form observation: the state's parts, then ``key``.
+
+    A ``Dict`` state contributes its own keys, in its own order; any other state is one part,
+    ``"observation"``. Built from pairs, since Gymnasium sorts the keys of a plain ``dict``;
+    with the state first, ``flatten`` of the result is ``flatten(state) ⊕ flatten(extra)``.
+    """
+    if isinstance(state_space, spaces.Dict):
+        parts = list(state_space.spaces.items())
+    else:
+        parts = [("observation", state_space)]
+    return spaces.Dict([*parts, (key, extra)])
+
+
+def dict_form(state_space: spaces.Space[Any], state: Any, key: str, extra: Any) -> dict[str, Any]:
+    """A new element of ``dict_form_space(state_space, key, …)``: ``state``'s parts and ``extra``.
+
+    The dict is new (the env's own dict is never changed); its values are those of ``state``.
+    """
+    if isinstance(state_space, spaces.Dict):
+        observation = {name: state[name] for name in state_space.spaces}
+    else:
+        observation = {"observation": state}
+    observation[key] = extra
+    return observation
 
 
 def flat_box(space: spaces.Space[Any]) -> spaces.Box:

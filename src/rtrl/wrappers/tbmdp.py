@@ -12,9 +12,12 @@ from gymnasium.core import ActType, ObsType
 
 from rtrl.wrappers.spaces import (
     Form,
+    check_dict_key,
     check_form,
     check_state_space,
     concat_boxes,
+    dict_form,
+    dict_form_space,
     flat_box,
     flatten,
 )
@@ -37,7 +40,9 @@ class TurnBasedMDP(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Record
 
     Forms: ``"flat"`` (default) is the float32 ``Box`` ``s ⊕ b`` (``s`` flattened, Discrete
     parts one-hot, ``b`` one entry in ``[0, 1]``); ``"dict"`` is
-    ``{"observation": s, "turn": b}`` with ``b`` in ``Discrete(2)``.
+    ``{"observation": s, "turn": b}`` with ``b`` in ``Discrete(2)``. A ``Dict`` state is
+    merged, not nested: its own keys in its order, then ``"turn"`` (``{**s, "turn": b}``);
+    a ``Dict`` state that has a key ``"turn"`` is refused (rename it, or use the flat form).
 
     Example:
         >>> import gymnasium as gym
@@ -65,11 +70,14 @@ class TurnBasedMDP(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Record
         Raises:
             ValueError: for an unknown ``observation`` form or, in the flat form, an
                 observation space that is not built from Box/Discrete/MultiBinary/
-                MultiDiscrete (use the dict form for those).
+                MultiDiscrete (use the dict form for those); in the dict form, a ``Dict``
+                state with a key ``"turn"``.
         """
         form = check_form(observation)
         if form == "flat":
             check_state_space(env.observation_space, form)
+        else:
+            check_dict_key(env.observation_space, "turn", type(self).__name__)
         gym.utils.RecordConstructorArgs.__init__(self, observation=form)
         gym.Wrapper.__init__(self, env)
 
@@ -78,8 +86,8 @@ class TurnBasedMDP(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Record
             turn = spaces.Box(0.0, 1.0, (1,), dtype=np.float32)
             self.observation_space = concat_boxes([flat_box(env.observation_space), turn])
         else:
-            self.observation_space = spaces.Dict(
-                [("observation", env.observation_space), ("turn", spaces.Discrete(2))]
+            self.observation_space = dict_form_space(
+                env.observation_space, "turn", spaces.Discrete(2)
             )
         self._state: Any = None
         self._turn = 0
@@ -111,4 +119,5 @@ class TurnBasedMDP(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Record
     def _observe(self) -> Any:
         if self.form == "flat":
             return np.concatenate([self._state, np.array([self._turn], dtype=np.float32)])
-        return {"observation": copy.deepcopy(self._state), "turn": np.int64(self._turn)}
+        state = copy.deepcopy(self._state)
+        return dict_form(self.env.observation_space, state, "turn", np.int64(self._turn))
