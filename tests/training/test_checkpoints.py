@@ -4,7 +4,9 @@ fallback, format versions, and durability (fsync, a full disk)."""
 from __future__ import annotations
 
 import errno
+import json
 import os
+import shutil
 import warnings
 from pathlib import Path
 from typing import Any
@@ -15,10 +17,12 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from rtrl.buffers import ReplayBuffer
+from rtrl.buffers import BufferStore, ReplayBuffer, persistence
 from rtrl.durable import write_json_atomic
+from rtrl.envs import make_env
 from rtrl.training import checkpoint as checkpoint_module
 from rtrl.training.checkpoint import (
+    CHUNK_FOLDER,
     CheckpointError,
     latest_checkpoint,
     load_state,
@@ -171,6 +175,36 @@ def as_format_1(state: dict[str, Any]) -> dict[str, Any]:
     return {**state, "format_version": 1}
 
 
+def as_format_1_buffer(spec: Any, checkpoint: Path) -> None:
+    """Replace the checkpoint's buffer by the ``buffer.npz`` rtrl 0.1 wrote: obs and
+    next_obs stored apart, float32 flags (buffer file format 1)."""
+    env = make_env(spec.env)
+    buffer = ReplayBuffer(env.observation_space, env.action_space, spec.train.buffer_capacity)
+    BufferStore(checkpoint.parent / CHUNK_FOLDER).load(buffer, checkpoint / "buffer.json")
+    (checkpoint / "buffer.json").unlink()
+    shutil.rmtree(checkpoint.parent / CHUNK_FOLDER)
+    held = buffer.contents()
+    columns = {
+        "obs": held["obs"],
+        "next_obs": held["next_obs"],
+        "action": held["action"],
+        "reward": held["reward"],
+        "terminated": held["terminated"].astype(np.float32),
+        "truncated": held["truncated"].astype(np.float32),
+    }
+    header = {
+        "format_version": 1,
+        "capacity": buffer.capacity,
+        "size": len(buffer),
+        "pos": len(buffer),
+        "rng_state": buffer._rng.bit_generator.state,
+        "fields": [[k, list(v.shape[1:]), v.dtype.str] for k, v in columns.items()],
+    }
+    members = {str(i): rows for i, rows in enumerate(columns.values())}
+    with open(checkpoint / "buffer.npz", "wb") as file:
+        np.savez(file, meta=np.array(json.dumps(header)), **members)
+
+
 def test_a_format_1_checkpoint_resumes_exactly(tmp_path: Path) -> None:
     reference = tiny_spec(tmp_path / "reference", steps=800, checkpoint_every=200)
     train(reference)
@@ -180,6 +214,7 @@ def test_a_format_1_checkpoint_resumes_exactly(tmp_path: Path) -> None:
     assert checkpoint is not None
     assert checkpoint.name == "step-0000000400"
     rewrite_state(checkpoint, as_format_1)
+    as_format_1_buffer(spec, checkpoint)
     (spec.run_dir / "finished.json").unlink()
     with warnings.catch_warnings():
         warnings.simplefilter("error", ReplayWarning)
@@ -204,25 +239,29 @@ def test_a_full_disk_keeps_the_previous_checkpoint(
     from rtrl.cli import main
     from tests.training.runlib import TINY_FLAGS
 
-    save = ReplayBuffer.save
+    write_rows = persistence.write_rows
 
-    def full_after_170(self: ReplayBuffer, path: Any) -> None:
-        if len(self) > 170:
-            with open(path, "wb") as handle:
-                handle.write(b"partial")
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-        save(self, path)
+    def full_after_170(file: Any, buffer: ReplayBuffer, *args: Any, **kwargs: Any) -> None:
+        if len(buffer) > 170:
+            file.write(b"partial")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), file.name)
+        write_rows(file, buffer, *args, **kwargs)
 
     run_dir = tmp_path / "run"
     args = ["train", "sac", *TINY_FLAGS, "--threads", "1", "--steps", "400", "--out", str(run_dir)]
     with monkeypatch.context() as patch:
-        patch.setattr(ReplayBuffer, "save", full_after_170)
+        patch.setattr(persistence, "write_rows", full_after_170)
         assert main(args) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "No space left on device" in err
     assert "the checkpoint at step 170 is kept" in err
-    assert sorted(p.name for p in (run_dir / "checkpoint").iterdir()) == ["step-0000000170"]
+    checkpoint = run_dir / "checkpoint"
+    assert sorted(p.name for p in checkpoint.iterdir()) == ["buffer", "step-0000000170"]
+    # no partial chunk is left: only the rows of the checkpoint at 170
+    assert [p.name for p in (checkpoint / "buffer").iterdir()] == [
+        "chunk-000000000000-000000000171.npz"
+    ]
     assert main(args) == 0  # space again: it resumes from 170 and finishes
 
 
@@ -243,19 +282,34 @@ def test_a_checkpoint_is_durable_before_the_previous_one_goes(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     folder = tmp_path / "checkpoint"
-    save_checkpoint(folder, 10, {"x": 1}, lambda path: path.write_bytes(b"old"))
+    box = spaces.Box(-1.0, 1.0, (2,), np.float32)
+    buffer, store = ReplayBuffer(box, box, capacity=100), BufferStore(folder / CHUNK_FOLDER)
+    x = np.zeros(2, np.float32)
+    buffer.add(x, x, 0.0, x + 0.5, False, False)
+    save_checkpoint(folder, 10, {"x": 1}, lambda path: store.save(buffer, path))
+    buffer.add(x + 0.5, x, 0.0, x + 0.25, False, False)
     paths = fsync_recorder(monkeypatch)
     seen_during_save: list[Path | None] = []
 
     def save_buffer(path: Path) -> None:
         seen_during_save.append(latest_checkpoint(folder))
-        path.write_bytes(b"new")
+        store.save(buffer, path)
 
     final = save_checkpoint(folder, 20, {"x": 2}, save_buffer)
     assert seen_during_save == [folder / "step-0000000010"]  # the old one is valid meanwhile
-    tmp = str(folder / ".tmp-20")
-    assert paths == [f"{tmp}/state.pt", f"{tmp}/buffer.npz", tmp, str(folder)]
-    assert sorted(p.name for p in folder.iterdir()) == [final.name]
+    tmp, chunks = str(folder / ".tmp-20"), str(folder / CHUNK_FOLDER)
+    chunk = f"{chunks}/chunk-000000000002-000000000003.npz.tmp"
+    # the new chunk, then the manifest, then the checkpoint folder, before the one rename
+    assert paths == [
+        f"{tmp}/state.pt",
+        chunk,
+        chunks,
+        f"{tmp}/buffer.json.tmp",
+        tmp,
+        tmp,
+        str(folder),
+    ]
+    assert sorted(p.name for p in folder.iterdir()) == [CHUNK_FOLDER, final.name]
     assert load_state(final)["x"] == 2
 
 

@@ -4,15 +4,21 @@ rename.
 ``checkpoint/step-<N>/`` holds ``state.pt`` (format version, the rtrl version that wrote
 it, the loop state with the episode in progress, the agent state dict, RNG states, file
 sizes of metrics.csv and the TensorBoard events; loaded with
-``torch.load(weights_only=True)``) and ``buffer.npz``. A checkpoint is written into
-``checkpoint/.tmp-<N>/``, every file and the folder are fsynced, and only then is it renamed
-to ``step-<N>`` (and the parent folder fsynced); older checkpoints are removed after that.
-So at every moment, power loss included, the folder holds at least one complete checkpoint
-once the first one was written. A failed write (a full disk, ENOSPC) removes the partial one
-and raises :class:`CheckpointError` naming the checkpoint that is kept.
+``torch.load(weights_only=True)``) and ``buffer.json``, the manifest of the replay buffer,
+whose rows lie in the chunk files of ``checkpoint/buffer/`` (rtrl.buffers.store: each
+checkpoint adds one chunk of the slots written since the previous one). A checkpoint is
+written into ``checkpoint/.tmp-<N>/`` (its new chunk beside the others first), every file
+and the folder are fsynced, and only then is it renamed to ``step-<N>`` (and the parent
+folder fsynced); older checkpoints are removed after that, and then the chunks no
+checkpoint references. So at every moment, power loss included, the folder holds at least
+one complete checkpoint once the first one was written. A failed write (a full disk,
+ENOSPC) removes the partial one and raises :class:`CheckpointError` naming the checkpoint
+that is kept.
 
 Format versions: 1 (rtrl 0.1.0) checkpointed at episode boundaries only and is migrated on
-load; 2 adds the episode in progress (``loop["current"]``) and ``loop["replayable"]``.
+load; 2 adds the episode in progress (``loop["current"]``) and ``loop["replayable"]``;
+both hold the whole buffer in ``buffer.npz`` (read by ``ReplayBuffer.load``). 3 keeps
+the buffer incrementally, as above.
 """
 
 from __future__ import annotations
@@ -29,10 +35,14 @@ import torch
 import rtrl
 from rtrl.durable import fsync_path
 
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 STATE_FILE = "state.pt"
-BUFFER_FILE = "buffer.npz"
+BUFFER_MANIFEST = "buffer.json"
+#: The whole buffer in one file, in checkpoints of formats 1 and 2.
+LEGACY_BUFFER_FILE = "buffer.npz"
+#: ``checkpoint/buffer/``: the chunk files that the checkpoints' manifests reference.
+CHUNK_FOLDER = "buffer"
 _NAME = re.compile(r"step-(\d+)(?:\.(\d+))?")
 
 
@@ -44,6 +54,9 @@ def save_checkpoint(
     folder: Path, step: int, state: dict[str, Any], save_buffer: Callable[[Path], None]
 ) -> Path:
     """Write ``state`` and the buffer as ``folder/step-<step>`` and drop older checkpoints.
+
+    ``save_buffer(manifest)`` writes the buffer's manifest at that path (inside the
+    temporary checkpoint folder) durably, and its rows wherever the manifest says.
 
     Raises:
         CheckpointError: the checkpoint could not be written (e.g. no space left); the
@@ -62,8 +75,7 @@ def save_checkpoint(
             torch.save(payload, handle)
             handle.flush()
             os.fsync(handle.fileno())
-        save_buffer(tmp / BUFFER_FILE)
-        fsync_path(tmp / BUFFER_FILE)
+        save_buffer(tmp / BUFFER_MANIFEST)
         fsync_path(tmp)
         final = _unused_name(folder, step)
         tmp.rename(final)  # the one rename that makes the checkpoint visible
@@ -81,7 +93,7 @@ def save_checkpoint(
             f"cannot write the checkpoint at step {step} in {str(folder)!r}: {reason}; {kept_text}"
         ) from None
     for old in folder.iterdir():
-        if old != final:
+        if old != final and old.name != CHUNK_FOLDER:
             shutil.rmtree(old, ignore_errors=True)
     return final
 

@@ -21,6 +21,7 @@ NON_ALGORITHMIC = frozenset(
         "device",
         "progress",
         "threads",
+        "drop_buffer",
     }
 )
 
@@ -76,6 +77,11 @@ class TrainConfig:
     threads: int = 0
     """CPU threads of the updates; 0 (default): chosen by timing, and re-chosen when
     neighbours come and go (rtrl.training.threads). No result depends on it."""
+
+    drop_buffer: bool = False
+    """Delete the replay buffer from the checkpoint when the run finishes (saves the disk
+    of many runs, e.g. a sweep); eval and export still work, extending the run needs
+    --force and starts from an empty buffer."""
 
     def __post_init__(self) -> None:
         """Validate every field; the ``ValueError`` names the field and its valid values."""

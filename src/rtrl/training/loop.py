@@ -29,6 +29,7 @@ import json
 import signal
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -36,12 +37,14 @@ import numpy as np
 import torch
 
 from rtrl.agents import Agent
-from rtrl.buffers import ReplayBuffer
+from rtrl.buffers import BufferDropped, BufferStore, ReplayBuffer
 from rtrl.durable import write_json_atomic
 from rtrl.envs import derive_seed, make_env
 from rtrl.nn.runtime import keep_freed_memory
 from rtrl.training.checkpoint import (
-    BUFFER_FILE,
+    BUFFER_MANIFEST,
+    CHUNK_FOLDER,
+    LEGACY_BUFFER_FILE,
     CheckpointError,
     checkpoint_step,
     latest_checkpoint,
@@ -137,6 +140,7 @@ class Trainer:
             device=self.config.device,
             seed=derive_seed(seed, "buffer"),
         )
+        self.store = BufferStore(run_dir.checkpoint / CHUNK_FOLDER)
         self.warmup_rng = np.random.default_rng(derive_seed(seed, "warmup"))
         self.logger = MetricsLogger(run_dir.metrics, run_dir.tensorboard, agent_class.metric_keys)
         self.state = LoopState()
@@ -204,13 +208,28 @@ class Trainer:
             )
         try:
             self.agent.load_state_dict(state["agent"])
-            self.buffer.load(checkpoint / BUFFER_FILE)
+            self._restore_buffer(checkpoint)
             self.state = LoopState.from_dict(state["loop"], self.agent.device)
         except (ValueError, KeyError, FileNotFoundError) as error:
             raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
         self.warmup_rng.bit_generator.state = state["warmup_rng"]
         self.logger.open(state["files"])
         self.state.resume_episode(self.env, self.config.seed, self.spec.env.id)
+
+    def _restore_buffer(self, checkpoint: Path) -> None:
+        manifest = checkpoint / BUFFER_MANIFEST
+        if not manifest.exists():  # formats 1 and 2: the whole buffer in one file
+            self.buffer.load(checkpoint / LEGACY_BUFFER_FILE)
+            return
+        try:
+            self.store.load(self.buffer, manifest)
+        except BufferDropped:
+            if not self.config.force:
+                raise RunDirError(
+                    f"the run in {str(self.run_dir.root)!r} dropped its replay buffer when it "
+                    "finished (--drop-buffer), so extending it would train on from an empty "
+                    "buffer; pass --force to do that anyway"
+                ) from None
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if self._stop_signal is not None:  # a second signal stops at once
@@ -364,4 +383,11 @@ class Trainer:
             "warmup_rng": self.warmup_rng.bit_generator.state,
             "files": self.logger.sizes(),
         }
-        save_checkpoint(self.run_dir.checkpoint, state.step, payload, self.buffer.save)
+        save_checkpoint(self.run_dir.checkpoint, state.step, payload, self._save_buffer)
+        self.store.prune()  # the chunks only the removed checkpoints referenced
+
+    def _save_buffer(self, manifest: Path) -> None:
+        if self.config.drop_buffer and self.state.step == self.config.steps:
+            self.store.save_dropped(self.buffer, manifest)
+        else:
+            self.store.save(self.buffer, manifest)

@@ -9,7 +9,8 @@ from typing import Any
 
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.agents.config import config_to_dict
-from rtrl.envs import EnvConfig
+from rtrl.buffers import ReplayBuffer
+from rtrl.envs import EnvConfig, make_env
 from rtrl.training.config import TrainConfig
 from rtrl.training.run_dir import RunDir, RunDirError, default_run_dir
 
@@ -104,3 +105,19 @@ def load_run_spec(folder: Path) -> RunSpec:
         return RunSpec.from_dict(config)
     except (KeyError, TypeError, ValueError) as error:
         raise RunDirError(f"unreadable config.json in {str(folder)!r}: {error}") from None
+
+
+def buffer_bytes(spec: RunSpec) -> int:
+    """Bytes the run's replay buffer takes once full, computed without allocating it (a
+    sweep sizes its workers with it). Builds the env once, to read its spaces.
+
+    Raises:
+        EnvError: the env cannot be built.
+    """
+    env = make_env(spec.env)
+    try:
+        return ReplayBuffer.estimate_bytes(
+            env.observation_space, env.action_space, spec.train.buffer_capacity
+        )
+    finally:
+        env.close()
