@@ -8,6 +8,6 @@ architecture and the exact semantics.
 
 from __future__ import annotations
 
-__version__ = "0.2.0.dev0"
+__version__ = "0.3.0.dev0"
 
 __all__ = ["__version__"]

@@ -21,7 +21,8 @@ class ObservationLayout:
     ``(size,)`` and on a batch ``(B, size)`` alike.
 
     Attributes:
-        form: ``"flat"`` (one float32 vector) or ``"dict"`` (``{"observation", "action"}``).
+        form: ``"flat"`` (one float32 vector) or ``"dict"`` (``{"observation", "action"}``,
+            or a Dict state's own keys and ``"action"``).
             In the dict form ``state``/``action`` slice the flattened sub-observations.
         state: slice of the (flattened, Discrete one-hot) environment state ``s``.
         action: slice of all pending actions ``a`` (``num_actions * action_dim`` entries,
