@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rtrl.buffers import Batch, ReplayBuffer
 from tests.buffers.conftest import add_episode
@@ -297,3 +299,53 @@ def test_batches_land_on_the_device(obs_space, action_space, fill, ids_of):
     assert all(tensor.device.type == "cuda" for tensor in batch[:6])
     assert batch.extras["on_time"].device.type == "cuda"
     assert ids_of(batch.map(torch.Tensor.cpu)).tolist() == [0.0] * 64
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    capacity=st.integers(1, 9),
+    steps=st.lists(
+        st.tuples(
+            st.booleans(),  # the transition continues the previous one
+            st.sampled_from([(False, False), (True, False), (False, True)]),  # its end
+        ),
+        min_size=1,
+        max_size=40,
+    ),
+)
+def test_the_buffer_holds_the_newest_transitions_whose_slots_fit(capacity, steps):
+    # Reference model: a growing list of [observation, transition leaving it] slots; a
+    # transition shares the newest slot when its obs equals that slot's observation.
+    buffer = ReplayBuffer(
+        spaces.Box(-1e6, 1e6, (1,), np.float32), spaces.Box(-1.0, 1.0, (1,)), capacity
+    )
+    slots: list[list] = []
+    obs, fresh = 0.0, 1000.0
+    for k, (continues, (terminated, truncated)) in enumerate(steps):
+        if not continues or not slots:
+            obs, fresh = fresh, fresh + 1000.0  # an observation never seen before
+        next_obs = obs + 1.0
+        buffer.add([obs], [k / 100], float(k), [next_obs], terminated, truncated)
+        if not slots or slots[-1][0] != obs:
+            slots.append([obs, None])
+        slots[-1][1] = (obs, k / 100, float(k), next_obs, terminated, truncated)
+        slots.append([next_obs, None])
+        obs = next_obs
+    held = [t for _, t in slots[-(capacity + 1) :] if t is not None]
+    stored = buffer.contents()
+    got = list(
+        zip(
+            stored["obs"][:, 0].tolist(),
+            stored["action"][:, 0].tolist(),
+            stored["reward"].tolist(),
+            stored["next_obs"][:, 0].tolist(),
+            stored["terminated"].tolist(),
+            stored["truncated"].tolist(),
+            strict=True,
+        )
+    )
+    assert got == [(o, pytest.approx(a), r, n, te, tr) for o, a, r, n, te, tr in held]
+    assert (len(buffer), buffer.slots_used) == (len(held), min(len(slots), capacity + 1))
+    batch = buffer.sample(64)
+    pairs = set(zip(batch.obs[:, 0].tolist(), batch.next_obs[:, 0].tolist(), strict=True))
+    assert pairs <= {(o, n) for o, _, _, n, _, _ in held}
