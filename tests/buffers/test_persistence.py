@@ -243,8 +243,8 @@ def test_extra_columns_round_trip(obs_space, action_space, tmp_path):
 
 
 def test_rtrl_0_2_files_load_their_transitions_oldest_first(obs_space, action_space):
-    # LEGACY was written by rtrl 0.2.0.dev0 (commit 60c83f9: obs and next_obs apart) with capacity 6 and
-    # seed 4 after two episodes of consecutive numbers (3 → 4 truncated; 10 … 14 → 15
+    # LEGACY was written by rtrl 0.2.0.dev0 (commit 60c83f9: obs and next_obs apart) with
+    # capacity 6 and seed 4 after two episodes of consecutive numbers (3 → 4 truncated; 10 … 14 → 15
     # truncated, wrapping the ring) and one sample(3); that buffer's next sample(5) drew the
     # rows holding 3, 11, 11, 11, 12.
     buffer = ReplayBuffer(obs_space, action_space, capacity=6, seed=0)

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rtrl.buffers import Batch, ReplayBuffer
+from rtrl.buffers.replay import BEGIN
 from tests.buffers.conftest import add_episode
 
 
@@ -349,3 +350,13 @@ def test_the_buffer_holds_the_newest_transitions_whose_slots_fit(capacity, steps
     batch = buffer.sample(64)
     pairs = set(zip(batch.obs[:, 0].tolist(), batch.next_obs[:, 0].tolist(), strict=True))
     assert pairs <= {(o, n) for o, _, _, n, _, _ in held}
+
+
+def test_a_reader_gives_up_on_a_writer_that_keeps_overwriting_its_rows(
+    obs_space, action_space, fill
+):
+    buffer = ReplayBuffer(obs_space, action_space, capacity=4)
+    fill(buffer, range(2))
+    buffer._counters[BEGIN] = 10**9  # as if the writer were always a lap ahead of the gather
+    with pytest.raises(RuntimeError, match="overwrote the rows being sampled 1000 times"):
+        buffer.sample(2)

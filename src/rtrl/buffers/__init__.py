@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from rtrl.buffers.batch import Batch
 from rtrl.buffers.replay import ReplayBuffer
+from rtrl.buffers.shared import SharedReplayBuffer
 from rtrl.buffers.specs import InsufficientMemoryError, SlotLayout
 from rtrl.buffers.store import BufferDropped, BufferStore
 
@@ -20,5 +21,6 @@ __all__ = [
     "BufferStore",
     "InsufficientMemoryError",
     "ReplayBuffer",
+    "SharedReplayBuffer",
     "SlotLayout",
 ]

@@ -1,32 +1,21 @@
 """Preallocated ring-buffer replay memory that stores each observation once.
 
-Layout (docs/design.md, "Replay memory"): the ring has ``capacity + 1`` *slots*. Slot ``g``
-(a global index that only grows; storage row ``g % slots``) holds an observation and, when
-its ``valid`` flag is set, the transition that leaves it (action, reward, the two
-episode-end flags, the producer's extra columns). That transition's next observation is the
-observation of slot ``g + 1``. ``add(obs, a, r, next_obs, ...)`` writes ``next_obs`` into a
-new slot, and ``obs`` too unless it equals the newest stored observation (the previous
-transition's ``next_obs``: the usual case inside an episode). So inside an episode each
-transition costs one slot; the final observation of an episode, truncated or terminated,
-stays in a slot of its own that holds no transition, apart from the next episode's first
-observation; and a transition that does not continue the previous one (a new episode, a
-stream of unrelated transitions) costs one slot more. A buffer holds ``capacity``
-transitions of one unbroken stream, one fewer per episode end it holds, and never fewer
-than half of ``capacity`` (what storing ``obs`` and ``next_obs`` apart would cost).
+The ring has ``capacity + 1`` *slots*. Slot ``g`` (a global index that only grows; storage
+row ``g % slots``) holds an observation and, when its ``valid`` flag is set, the transition
+that leaves it (action, reward, the episode-end flags, the producer's extra columns), whose
+next observation is that of slot ``g + 1``. ``add`` writes ``next_obs`` into a new slot, and
+``obs`` too unless it equals the newest stored observation (as inside an episode). So an
+episode's final observation keeps a slot of its own, apart from the next episode's first;
+the buffer holds ``capacity`` transitions of an unbroken stream, one fewer per episode end,
+never fewer than half. Writing slot ``g`` first clears the transition of the slot it
+overwrites; sampling draws uniformly among valid slots, so a next observation is always of
+the same episode and written, wrap-around included.
 
-Sampling draws uniformly among the held transitions; a sampled next observation is always
-that of the same episode (an episode's last transition has its own final-observation slot)
-and always written (wrap-around included: writing slot ``g`` first clears the transition of
-the slot it overwrites, ``g - slots``).
-
-One writer, concurrent readers (the real-time runtime's actor and learner): ``add`` writes
-the rows, then publishes the new number of written slots (``head``); ``sample`` draws only
-below ``head`` and, after gathering, re-reads how far the writer has begun (``begin``) and
-redraws any row the writer may have overwritten meanwhile. Counters are numpy ``int64``
-stored after the rows they describe. In one process the GIL orders them; across processes
-(:class:`~rtrl.buffers.shared.SharedReplayBuffer`) the protocol relies on stores and loads
-each staying in program order, which x86-64 guarantees (total store order); see
-docs/design.md for weakly ordered CPUs. Only one thread or process may call ``add``.
+One writer, concurrent readers: ``add`` announces the highest slot it writes (``begin``),
+writes, then publishes ``head`` last; ``sample`` draws below ``head`` and, after gathering,
+redraws every row whose slot the writer may have begun to overwrite. In one process the GIL
+orders the counters; across processes (:mod:`rtrl.buffers.shared`) the protocol relies on
+x86-64's store order. Layout, bytes and protocol: docs/design.md, "Replay memory".
 """
 
 from __future__ import annotations
@@ -44,17 +33,21 @@ from rtrl.buffers.batch import Batch, Observation
 from rtrl.buffers.specs import (
     FLAT_KEY,
     SCALAR_DTYPE,
-    FieldSpec,
     SlotLayout,
     check_fits_in_memory,
+    extra_arrays_of,
+    observation_arrays,
+    positive_int,
 )
 
 #: Positions in the counters array: slots written and published, the highest slot whose
 #: write has begun (-1: none), and the number of held transitions.
 HEAD, BEGIN, SIZE = 0, 1, 2
-_COUNTERS = 3
+COUNTERS = 3
 #: Rejection rounds before a reader re-reads ``head`` (only a racing writer needs more).
 _MAX_ROUNDS = 64
+#: Gathers a reader retries before it gives up on a writer that keeps overwriting its rows.
+_MAX_LAPS = 1000
 
 
 class ReplayBuffer:
@@ -106,19 +99,36 @@ class ReplayBuffer:
             InsufficientMemoryError: if the storage would exceed ``MEMORY_FRACTION`` of the
                 available memory (the message suggests a capacity that fits).
         """
-        capacity = _positive_int(capacity, "capacity")
-        self.layout = SlotLayout.of(observation_space, action_space, extras)
-        self._act_shape = tuple(action_space.shape or ())
-        self._is_dict = isinstance(observation_space, spaces.Dict)
-        self._capacity = capacity
-        self._slots = capacity + 1
+        self._setup(
+            SlotLayout.of(observation_space, action_space, extras),
+            tuple(action_space.shape or ()),
+            isinstance(observation_space, spaces.Dict),
+            positive_int(capacity, "capacity"),
+            device,
+            seed,
+        )
+        self._bind(*self._allocate())
+
+    def _setup(
+        self,
+        layout: SlotLayout,
+        act_shape: tuple[int, ...],
+        is_dict: bool,
+        capacity: int,
+        device: str | torch.device,
+        seed: int | None,
+    ) -> None:
+        """Everything but the storage (``SharedReplayBuffer.attach`` maps that instead)."""
+        self.layout, self._act_shape, self._is_dict = layout, act_shape, is_dict
+        self._capacity, self._slots = capacity, capacity + 1
         self.device = torch.device(device)
         self._rng = np.random.default_rng(seed)
-        self._columns, self._counters = self._allocate()
-        self._obs = {
-            k: self._columns[name]
-            for k, name in zip(self.layout.obs, self.layout.obs_columns(), strict=True)
-        }
+        self._obs_columns = dict(zip(layout.obs, layout.obs_columns(), strict=True))
+
+    def _bind(self, columns: dict[str, np.ndarray], counters: np.ndarray) -> None:
+        """Uses ``columns`` (by stored name) and ``counters`` as the storage."""
+        self._columns, self._counters = columns, counters
+        self._obs = {key: columns[name] for key, name in self._obs_columns.items()}
 
     def _allocate(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """The storage columns and the counters (``SharedReplayBuffer`` puts them in shared
@@ -128,7 +138,7 @@ class ReplayBuffer:
             name: np.zeros((self._slots, *spec.shape), spec.dtype)
             for name, spec in self.layout.columns().items()
         }
-        counters = np.zeros(_COUNTERS, np.int64)
+        counters = np.zeros(COUNTERS, np.int64)
         counters[BEGIN] = -1
         return columns, counters
 
@@ -142,7 +152,7 @@ class ReplayBuffer:
         """Bytes of storage a buffer with these spaces and capacity allocates (nothing is
         allocated: sweeps size their workers with it)."""
         layout = SlotLayout.of(observation_space, action_space, extras)
-        return layout.buffer_bytes(_positive_int(capacity, "capacity"))
+        return layout.buffer_bytes(positive_int(capacity, "capacity"))
 
     @property
     def capacity(self) -> int:
@@ -202,15 +212,15 @@ class ReplayBuffer:
             ValueError: on a wrong shape, missing/extra Dict keys or extra columns, or a float
                 value for an integer field. Nothing is written then.
         """
-        obs_arrays = self._as_arrays(obs, "obs")
-        next_arrays = self._as_arrays(next_obs, "next_obs")
+        obs_arrays = observation_arrays(self.layout.obs, self._is_dict, obs, "obs")
+        next_arrays = observation_arrays(self.layout.obs, self._is_dict, next_obs, "next_obs")
         action_array = np.asarray(action, dtype=SCALAR_DTYPE)
         if action_array.shape not in (self._act_shape, (self.layout.action_dim,)):
             raise ValueError(
                 f"action has shape {action_array.shape}, expected {self._act_shape} "
                 f"or ({self.layout.action_dim},)"
             )
-        extra_arrays = self._extra_arrays(extras)
+        extra_arrays = extra_arrays_of(self.layout.extras, extras)
         counters, slots = self._counters, self._slots
         head = int(counters[HEAD])
         continues = head > 0 and all(
@@ -256,21 +266,13 @@ class ReplayBuffer:
         Raises:
             ValueError: if the buffer is empty or ``batch_size`` is not a positive int.
         """
-        batch_size = _positive_int(batch_size, "batch_size")
+        batch_size = positive_int(batch_size, "batch_size")
         rows = self._sample_rows(batch_size)
-        obs = {
-            key: rows[name]
-            for key, name in zip(self.layout.obs, self.layout.obs_columns(), strict=True)
-        }
-        next_obs = {
-            key: rows["next." + name]
-            for key, name in zip(self.layout.obs, self.layout.obs_columns(), strict=True)
-        }
         return Batch(
-            obs=self._to_obs(obs),
+            obs=self._to_obs(self._split_obs(rows, "")),
             action=self._tensor(rows["action"]),
             reward=self._tensor(rows["reward"]),
-            next_obs=self._to_obs(next_obs),
+            next_obs=self._to_obs(self._split_obs(rows, "next.")),
             terminated=self._tensor(rows["terminated"].astype(SCALAR_DTYPE)),
             truncated=self._tensor(rows["truncated"].astype(SCALAR_DTYPE)),
             extras={name: self._tensor(rows[f"extra.{name}"]) for name in self.layout.extras},
@@ -281,7 +283,9 @@ class ReplayBuffer:
         began to overwrite while they were gathered are drawn again."""
         result: dict[str, np.ndarray] | None = None
         todo = np.arange(n)
-        while todo.size:
+        for _ in range(_MAX_LAPS):
+            if not todo.size:
+                break
             g = self._draw(todo.size)
             part = self._gather(g)
             intact = g + self._slots > int(self._counters[BEGIN])  # read after the gather
@@ -291,7 +295,11 @@ class ReplayBuffer:
                 for name, rows in part.items():
                     result[name][todo[intact]] = rows[intact]
             todo = todo[~intact]
-        assert result is not None
+        if todo.size or result is None:
+            raise RuntimeError(
+                f"the writer overwrote the rows being sampled {_MAX_LAPS} times in a row: the "
+                "ring is too small for this batch size and rate of adds; use a larger capacity"
+            )
         return result
 
     def _draw(self, n: int) -> np.ndarray:
@@ -315,17 +323,16 @@ class ReplayBuffer:
     def _gather(self, g: np.ndarray) -> dict[str, np.ndarray]:
         """Rows of slots ``g``: every transition column, the observations and, under
         ``next.<name>``, the observations of the next slots."""
-        # ndarray.take allocates the result and gathers into it in one C call (measured
-        # faster than fancy indexing and than take(out=...) into reused arrays).
-        row = g % self._slots
+        row = g % self._slots  # ndarray.take: measured faster than fancy indexing or out=
         next_row = (g + 1) % self._slots
         rows = {name: array.take(row, axis=0) for name, array in self._columns.items()}
-        for name in self.layout.obs_columns():
+        for name in self._obs_columns.values():
             rows["next." + name] = self._columns[name].take(next_row, axis=0)
         return rows
 
     def contents(self) -> dict[str, Any]:
-        """Every held transition as numpy arrays, oldest first (copies).
+        """Every held transition as numpy arrays, oldest first (copies). Like :meth:`save`,
+        call it from the writer (or while the writer pauses): it does not redraw rows.
 
         Returns ``{"obs", "action", "reward", "next_obs", "terminated", "truncated",
         "extras"}``; ``obs``/``next_obs`` are dicts for Dict spaces, ``extras`` a dict.
@@ -334,23 +341,19 @@ class ReplayBuffer:
         g = np.arange(max(0, head - self._slots), max(head - 1, 0))
         g = g[self._columns["valid"].take(g % self._slots)]
         rows = self._gather(g)
-        names = self.layout.obs_columns()
         return {
-            "obs": self._obs_dict(
-                {k: rows[n] for k, n in zip(self.layout.obs, names, strict=True)}
-            ),
+            "obs": self._obs_dict(self._split_obs(rows, "")),
             "action": rows["action"],
             "reward": rows["reward"],
-            "next_obs": self._obs_dict(
-                {k: rows["next." + n] for k, n in zip(self.layout.obs, names, strict=True)}
-            ),
+            "next_obs": self._obs_dict(self._split_obs(rows, "next.")),
             "terminated": rows["terminated"],
             "truncated": rows["truncated"],
             "extras": {name: rows[f"extra.{name}"] for name in self.layout.extras},
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Writes the held slots, counters and RNG state to one ``.npz`` file at ``path``.
+        """Writes the held slots, counters and RNG state to one ``.npz`` file at ``path``
+        (from the writer, or while the writer pauses).
 
         Only the written slots are saved (no suffix is added to ``path``). Checkpoints of a
         training run use :class:`~rtrl.buffers.persistence.BufferStore`, which writes only
@@ -377,40 +380,16 @@ class ReplayBuffer:
         self._columns["valid"][:] = False
         self._counters[:] = (0, -1, 0)
 
-    def _as_arrays(self, obs: Any, name: str) -> dict[str, np.ndarray]:
-        """Views ``obs`` as ``{key: array}`` and checks it against the layout (no copy yet)."""
-        specs = self.layout.obs
-        if not self._is_dict:
-            items: Mapping[str, Any] = {FLAT_KEY: obs}
-        elif not isinstance(obs, Mapping) or obs.keys() != specs.keys():
-            got = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
-            raise ValueError(f"{name} must be a dict with keys {list(specs)}, got {got}")
-        else:
-            items = obs
-        arrays = {key: np.asarray(items[key]) for key in specs}
-        for key, array in arrays.items():
-            _check_entry(array, specs[key], f"{name}[{key!r}]" if key else name)
-        return arrays
-
-    def _extra_arrays(self, extras: Mapping[str, Any] | None) -> dict[str, np.ndarray]:
-        declared = self.layout.extras
-        given = dict(extras or {})
-        if given.keys() != declared.keys():
-            raise ValueError(
-                f"extras must give exactly the declared columns {sorted(declared)}, "
-                f"got {sorted(given)}"
-            )
-        arrays = {name: np.asarray(value) for name, value in given.items()}
-        for name, array in arrays.items():
-            _check_entry(array, declared[name], f"extras[{name!r}]")
-        return arrays
-
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         """A fresh gathered array as a tensor on the device (no copy on the CPU)."""
         tensor = torch.from_numpy(array)
         # A pageable CPU source is consumed before .to() returns, so no copy can be in flight
         # when the array is freed; pinned staging would be a further CUDA-only speed-up.
         return tensor if self.device.type == "cpu" else tensor.to(self.device)
+
+    def _split_obs(self, rows: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+        """The gathered observations (``prefix`` "") or next observations ("next.") by key."""
+        return {key: rows[prefix + name] for key, name in self._obs_columns.items()}
 
     def _to_obs(self, arrays: dict[str, np.ndarray]) -> Observation:
         if not self._is_dict:
@@ -419,19 +398,3 @@ class ReplayBuffer:
 
     def _obs_dict(self, arrays: dict[str, np.ndarray]) -> Any:
         return arrays if self._is_dict else arrays[FLAT_KEY]
-
-
-def _positive_int(value: object, name: str) -> int:
-    """``value`` as an int, or a ValueError that quotes it (bools and floats are refused)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
-
-
-def _check_entry(array: np.ndarray, spec: FieldSpec, name: str) -> None:
-    """Refuses an entry whose shape differs, or a float entry for an integer field (which
-    would silently truncate, e.g. a [0, 1]-normalised image into uint8 zeros)."""
-    if array.shape != spec.shape:
-        raise ValueError(f"{name} has shape {array.shape}, expected {spec.shape}")
-    if array.dtype.kind in "fc" and spec.dtype.kind in "iub":
-        raise ValueError(f"{name} has dtype {array.dtype}, cannot store it as {spec.dtype}")

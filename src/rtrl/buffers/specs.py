@@ -249,3 +249,56 @@ def check_fits_in_memory(
             f"of {where} is available (at most {MEMORY_FRACTION:.0%} of it may be used); "
             f"use capacity <= {max(budget // per_slot - 1, 0):,}"
         )
+
+
+def positive_int(value: object, name: str) -> int:
+    """``value`` as an int, or a ValueError that quotes it (bools and floats are refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return int(value)
+
+
+def check_entry(array: np.ndarray, spec: FieldSpec, name: str) -> None:
+    """Refuses an entry whose shape differs, or a float entry for an integer field (which
+    would silently truncate, e.g. a [0, 1]-normalised image into uint8 zeros)."""
+    if array.shape != spec.shape:
+        raise ValueError(f"{name} has shape {array.shape}, expected {spec.shape}")
+    if array.dtype.kind in "fc" and spec.dtype.kind in "iub":
+        raise ValueError(f"{name} has dtype {array.dtype}, cannot store it as {spec.dtype}")
+
+
+def observation_arrays(
+    specs: dict[str, FieldSpec], is_dict: bool, obs: Any, name: str
+) -> dict[str, np.ndarray]:
+    """Views ``obs`` as ``{key: array}`` checked against ``specs`` (no copy yet).
+
+    Raises:
+        ValueError: for missing or extra Dict keys, a wrong shape, or a float value for an
+            integer field (named ``name``, e.g. ``next_obs['image']``).
+    """
+    if not is_dict:
+        items: Mapping[str, Any] = {FLAT_KEY: obs}
+    elif not isinstance(obs, Mapping) or obs.keys() != specs.keys():
+        got = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
+        raise ValueError(f"{name} must be a dict with keys {list(specs)}, got {got}")
+    else:
+        items = obs
+    arrays = {key: np.asarray(items[key]) for key in specs}
+    for key, array in arrays.items():
+        check_entry(array, specs[key], f"{name}[{key!r}]" if key else name)
+    return arrays
+
+
+def extra_arrays_of(
+    specs: dict[str, FieldSpec], extras: Mapping[str, Any] | None
+) -> dict[str, np.ndarray]:
+    """The values of every declared extra column, checked (ValueError naming the column)."""
+    given = dict(extras or {})
+    if given.keys() != specs.keys():
+        raise ValueError(
+            f"extras must give exactly the declared columns {sorted(specs)}, got {sorted(given)}"
+        )
+    arrays = {name: np.asarray(value) for name, value in given.items()}
+    for name, array in arrays.items():
+        check_entry(array, specs[name], f"extras[{name!r}]")
+    return arrays
