@@ -288,7 +288,10 @@ class ReplayBuffer:
                 break
             g = self._draw(todo.size)
             part = self._gather(g)
-            intact = g + self._slots > int(self._counters[BEGIN])  # read after the gather
+            begin = int(self._counters[BEGIN])  # read after the gather
+            if result is None and int(g.min()) + self._slots > begin:
+                return part  # every row intact: the only case without a concurrent writer
+            intact = g + self._slots > begin
             if result is None:
                 result = part
             else:
@@ -309,7 +312,7 @@ class ReplayBuffer:
         while True:
             head = int(self._counters[HEAD])
             low, high = max(0, head - self._slots), head - 1
-            if self.size == 0 or high <= low:
+            if self._counters[SIZE] == 0 or high <= low:
                 raise ValueError("cannot sample from an empty ReplayBuffer: add transitions first")
             g = self._rng.integers(low, high, size=n)
             ok = valid.take(g % self._slots)
@@ -324,8 +327,13 @@ class ReplayBuffer:
         """Rows of slots ``g``: every transition column, the observations and, under
         ``next.<name>``, the observations of the next slots."""
         row = g % self._slots  # ndarray.take: measured faster than fancy indexing or out=
-        next_row = (g + 1) % self._slots
-        rows = {name: array.take(row, axis=0) for name, array in self._columns.items()}
+        next_row = row + 1
+        next_row[next_row == self._slots] = 0
+        rows = {
+            name: array.take(row, axis=0)
+            for name, array in self._columns.items()
+            if name != "valid"  # valid by construction (or redrawn)
+        }
         for name in self._obs_columns.values():
             rows["next." + name] = self._columns[name].take(next_row, axis=0)
         return rows
