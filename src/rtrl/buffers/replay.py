@@ -42,12 +42,10 @@ from rtrl.buffers.specs import (
 
 #: Positions in the counters array: slots written and published, the highest slot whose
 #: write has begun (-1: none), and the number of held transitions.
-HEAD, BEGIN, SIZE = 0, 1, 2
-COUNTERS = 3
-#: Rejection rounds before a reader re-reads ``head`` (only a racing writer needs more).
-_MAX_ROUNDS = 64
-#: Gathers a reader retries before it gives up on a writer that keeps overwriting its rows.
-_MAX_LAPS = 1000
+HEAD, BEGIN, SIZE, COUNTERS = 0, 1, 2, 3
+#: Rejection rounds before a reader re-reads ``head`` (only a racing writer needs more), and
+#: gathers it retries before it gives up on a writer that keeps overwriting its rows.
+_MAX_ROUNDS, _MAX_LAPS = 64, 1000
 
 
 class ReplayBuffer:
@@ -131,23 +129,20 @@ class ReplayBuffer:
         self._obs = {key: columns[name] for key, name in self._obs_columns.items()}
 
     def _allocate(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """The storage columns and the counters (``SharedReplayBuffer`` puts them in shared
-        memory). np.zeros maps fresh zero pages lazily: memory is touched as the ring fills."""
+        """Storage columns and counters; np.zeros maps zero pages lazily, touched as it fills."""
         check_fits_in_memory(self.layout, self._capacity)
         columns = {
             name: np.zeros((self._slots, *spec.shape), spec.dtype)
             for name, spec in self.layout.columns().items()
         }
-        counters = np.zeros(COUNTERS, np.int64)
-        counters[BEGIN] = -1
-        return columns, counters
+        return columns, np.array([0, -1, 0], np.int64)  # HEAD, BEGIN, SIZE
 
     @staticmethod
     def estimate_bytes(
         observation_space: spaces.Space,
         action_space: spaces.Space,
         capacity: int,
-        extras: Mapping[str, Any] | None = None,
+        extras: Any = None,
     ) -> int:
         """Bytes of storage a buffer with these spaces and capacity allocates (nothing is
         allocated: sweeps size their workers with it)."""
@@ -210,7 +205,7 @@ class ReplayBuffer:
 
         Raises:
             ValueError: on a wrong shape, missing/extra Dict keys or extra columns, or a float
-                value for an integer field. Nothing is written then.
+                value for an integer field; nothing is written then.
         """
         obs_arrays = observation_arrays(self.layout.obs, self._is_dict, obs, "obs")
         next_arrays = observation_arrays(self.layout.obs, self._is_dict, next_obs, "next_obs")
@@ -247,8 +242,7 @@ class ReplayBuffer:
         counters[SIZE] += 1
         counters[HEAD] = g + 2  # published last: everything below is complete
 
-    def _claim(self, g: int) -> None:
-        """Before slot ``g`` is written: the transition it overwrites (``g - slots``) goes."""
+    def _claim(self, g: int) -> None:  # before slot g is written, g - slots' transition goes
         row = g % self._slots
         if self._columns["valid"][row]:
             self._columns["valid"][row] = False
@@ -370,11 +364,9 @@ class ReplayBuffer:
         persistence.save_snapshot(path, self)
 
     def load(self, path: str | os.PathLike[str]) -> None:
-        """Replaces contents, counters and RNG state with those saved at ``path``.
-
-        Reads files of :meth:`save` and of rtrl 0.1/0.2 (``obs`` and ``next_obs`` stored
-        apart: their transitions are added again in order). After loading, ``add`` and
-        ``sample`` continue exactly as in the buffer that was saved.
+        """Replaces contents, counters and RNG state with those saved at ``path`` by
+        :meth:`save` (or by rtrl 0.1/0.2: their transitions are added again in order), so
+        that ``add`` and ``sample`` continue exactly as in the saved buffer.
 
         Raises:
             FileNotFoundError: if there is no file at ``path``.
@@ -386,7 +378,7 @@ class ReplayBuffer:
     def clear(self) -> None:
         """Forgets every transition (the storage and the generator's state are kept)."""
         self._columns["valid"][:] = False
-        self._counters[:] = (0, -1, 0)
+        self._counters[:] = (0, -1, 0)  # HEAD, BEGIN, SIZE
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         """A fresh gathered array as a tensor on the device (no copy on the CPU)."""
@@ -396,7 +388,7 @@ class ReplayBuffer:
         return tensor if self.device.type == "cpu" else tensor.to(self.device)
 
     def _split_obs(self, rows: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
-        """The gathered observations (``prefix`` "") or next observations ("next.") by key."""
+        # the gathered observations (prefix "") or next observations ("next.") by key
         return {key: rows[prefix + name] for key, name in self._obs_columns.items()}
 
     def _to_obs(self, arrays: dict[str, np.ndarray]) -> Observation:
