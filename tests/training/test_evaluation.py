@@ -1,8 +1,11 @@
 """Evaluation: deterministic episodes on seeds derived from (run seed, evaluation, episode),
-exact returns and lengths, and training randomness left untouched."""
+exact returns and lengths, training randomness left untouched, and the paper's protocol
+(``eval_steps``: whole episodes until at least that many steps) on the same seeds."""
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -13,7 +16,12 @@ from gymnasium import spaces
 
 from rtrl.agents.sac import SAC, SACConfig
 from rtrl.envs import EnvConfig, derive_seed, make_env
+from rtrl.experiments.presets import PRESETS
+from rtrl.training import TrainConfig
+from rtrl.training.config import NON_ALGORITHMIC
 from rtrl.training.evaluation import EpisodeStats, evaluate
+from rtrl.training.loop import train
+from tests.training.runlib import metrics_without_time, tiny_spec
 
 
 class ScriptedEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -101,3 +109,100 @@ def test_a_real_agent_evaluates_reproducibly_without_touching_its_generator() ->
     assert first.lengths == [5, 5]
     assert evaluate(agent, env, 2, run_seed=3, evaluation=2).returns != first.returns
     assert torch.equal(agent.generator.get_state(), state)
+
+
+class SevenSteps(gym.Env[np.ndarray, np.ndarray]):
+    """Terminates after 7 steps; counts all steps; stepping past an episode's end raises."""
+
+    observation_space = spaces.Box(0.0, 10.0, (1,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self) -> None:
+        self.t, self.steps = 7, 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        assert self.t < 7, "stepped past the end of an episode"
+        self.t += 1
+        self.steps += 1
+        return np.array([self.t], np.float32), 1.0, self.t == 7, False, {}
+
+
+@pytest.mark.parametrize(
+    ("steps", "episodes"), [(1, 1), (7, 1), (8, 2), (20, 3), (21, 3), (22, 4), (70, 10)]
+)
+def test_eval_steps_runs_the_fewest_whole_episodes_reaching_it(steps: int, episodes: int) -> None:
+    env, agent = SevenSteps(), ConstantAgent()
+    # eval_episodes is ignored: 5 is neither a minimum nor a maximum
+    stats = evaluate(agent, env, 5, run_seed=0, evaluation=0, steps=steps)  # type: ignore[arg-type]
+    assert stats.lengths == [7] * episodes  # no episode cut
+    assert env.steps == 7 * episodes >= steps > 7 * (episodes - 1)
+
+
+def test_eval_steps_counts_the_steps_of_episodes_of_different_lengths() -> None:
+    # ScriptedEnv: 3, 2, 3, 2, ... steps; 5 steps are 2 episodes, 6 need a third (8 steps)
+    agent = ConstantAgent()
+    for steps, lengths in [(5, [3, 2]), (6, [3, 2, 3]), (11, [3, 2, 3, 2, 3])]:
+        stats = evaluate(agent, ScriptedEnv(), 0, 11, 4, steps=steps)  # type: ignore[arg-type]
+        assert stats.lengths == lengths
+
+
+def test_eval_steps_resets_episode_i_with_the_seed_of_the_episodes_protocol() -> None:
+    agent, by_episodes, by_steps = ConstantAgent(), ScriptedEnv(), ScriptedEnv()
+    expected = evaluate(agent, by_episodes, 3, 11, 4)  # type: ignore[arg-type]
+    assert evaluate(agent, by_steps, 1, 11, 4, steps=6) == expected  # type: ignore[arg-type]
+    assert by_steps.seeds == by_episodes.seeds == [derive_seed(11, "eval", 4, i) for i in range(3)]
+    # steps 0 is the episodes protocol
+    assert evaluate(agent, ScriptedEnv(), 3, 11, 4, steps=0) == expected  # type: ignore[arg-type]
+
+
+def test_eval_steps_gives_a_real_agent_the_returns_of_the_same_episodes() -> None:
+    def env() -> gym.Env:
+        return make_env(EnvConfig(id="Pendulum-v1", max_episode_steps=5))
+
+    agent = SAC.from_env(SACConfig(hidden_sizes=(8,)), env(), seed=0)
+    by_episodes = evaluate(agent, env(), 4, run_seed=3, evaluation=2)
+    assert evaluate(agent, env(), 10, run_seed=3, evaluation=2, steps=16) == by_episodes
+    assert len(set(by_episodes.returns)) == 4  # four different episodes
+
+
+def test_the_loop_evaluates_with_eval_steps_on_the_seeds_of_eval_episodes(tmp_path: Path) -> None:
+    """Pendulum cut at 30 steps: eval_steps 70 is 3 episodes, as eval_episodes 3."""
+    rows = []
+    for name, evaluation in [("episodes", {"eval_episodes": 3}), ("steps", {"eval_steps": 70})]:
+        spec = tiny_spec(tmp_path / name, steps=120, eval_every=60, **evaluation)
+        spec = dataclasses.replace(spec, env=dataclasses.replace(spec.env, max_episode_steps=30))
+        train(spec)
+        rows.append(metrics_without_time(tmp_path / name / "metrics.csv"))
+    evals = [row for row in rows[1] if row["phase"] == "eval"]
+    assert [(row["step"], row["episodes"], row["length_mean"]) for row in evals] == [
+        ("60", "3", "30.0"),
+        ("120", "3", "30.0"),
+    ]
+    assert evals[0]["return_mean"] != evals[1]["return_mean"]
+    assert rows[1] == rows[0]  # same episodes, and training untouched
+
+
+@pytest.mark.parametrize("bad", [-1, -100_000, 1.5, "100", True, None])
+def test_eval_steps_must_be_an_integer_at_least_0(bad: object) -> None:
+    with pytest.raises(ValueError, match=f"eval_steps must be an integer >= 0.*got {bad!r}"):
+        TrainConfig(eval_steps=bad)  # type: ignore[arg-type]
+    assert TrainConfig(eval_steps=0).eval_steps == 0
+    assert TrainConfig(eval_steps=1).eval_steps == 1
+
+
+def test_eval_steps_is_an_evaluation_setting_a_resume_may_change() -> None:
+    assert {"eval_every", "eval_episodes", "eval_steps"} <= NON_ALGORITHMIC
+
+
+def test_the_paper_eval_preset_is_the_papers_protocol() -> None:
+    preset = PRESETS["paper-eval"]
+    expected = dataclasses.replace(TrainConfig(), eval_every=20_000, eval_steps=100_000)
+    assert preset.train == expected
+    assert preset == dataclasses.replace(
+        PRESETS["paper"], name="paper-eval", description=preset.description, train=expected
+    )

@@ -32,8 +32,9 @@ PRESETS: dict[str, Preset] = {
         Preset("paper", "paper hyperparameters; evaluation every 5 000 steps (10 episodes)"),
         Preset(
             "paper-eval",
-            "paper hyperparameters and the paper's protocol: evaluation every 20 000 steps",
-            train=TrainConfig(eval_every=20_000, eval_episodes=20),
+            "paper hyperparameters and protocol: every 20 000 steps, whole episodes until "
+            "at least 100 000 test steps",
+            train=TrainConfig(eval_every=20_000, eval_steps=100_000),
         ),
         Preset(
             "demo",

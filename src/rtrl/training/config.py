@@ -17,6 +17,7 @@ NON_ALGORITHMIC = frozenset(
         "checkpoint_every",
         "eval_every",
         "eval_episodes",
+        "eval_steps",
         "log_every",
         "device",
         "progress",
@@ -52,7 +53,12 @@ class TrainConfig:
     """Evaluate the deterministic policy every this many env steps (and at the end)."""
 
     eval_episodes: int = 10
-    """Episodes per evaluation."""
+    """Episodes per evaluation (ignored when eval_steps > 0)."""
+
+    eval_steps: int = 0
+    """0 (default): each evaluation runs eval_episodes episodes. N > 0: the paper's protocol
+    (paper: 100 000), whole episodes, never cut, until at least N env steps are done; the
+    eval row is the mean over those episodes and eval_episodes is ignored."""
 
     log_every: int = 1_000
     """Write a train row to metrics.csv every this many env steps."""
@@ -96,6 +102,7 @@ class TrainConfig:
         )
         for name in positive:
             _check_int(name, getattr(self, name), 1, "a positive integer")
+        _check_int("eval_steps", self.eval_steps, 0, "an integer >= 0 (0: eval_episodes)")
         _check_int("threads", self.threads, 0, "an integer >= 0 (0: chosen by timing)")
         _check_int("start_training", self.start_training, 0, "an integer >= 0")
         _check_int("seed", self.seed, 0, "an integer >= 0")

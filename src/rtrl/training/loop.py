@@ -364,7 +364,12 @@ class Trainer:
     def _evaluate(self, progress: Progress) -> None:
         state, config = self.state, self.config
         stats = evaluate(
-            self.agent, self.eval_env, config.eval_episodes, config.seed, state.evaluation
+            self.agent,
+            self.eval_env,
+            config.eval_episodes,
+            config.seed,
+            state.evaluation,
+            steps=config.eval_steps,
         )
         state.evaluation += 1
         self.last_eval = {"step": state.step, **stats.summary()}
