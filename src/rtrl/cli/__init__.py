@@ -1,5 +1,5 @@
-"""The ``rtrl`` command: ``rtrl train``, ``rtrl eval``, ``rtrl export``, ``rtrl bench``,
-``rtrl plot``.
+"""The ``rtrl`` command: ``rtrl train``, ``rtrl eval``, ``rtrl export``, ``rtrl sweep``,
+``rtrl bench``, ``rtrl plot``.
 
 The CLI only parses typed configs and calls the library; user errors end with one line on
 stderr and a non-zero exit status, never a traceback (usage errors: status 2, from the
@@ -17,7 +17,7 @@ from rtrl.cli.parser import Parser
 
 
 def build_parser() -> Parser:
-    from rtrl.cli import bench, evaluate, export, plot, train
+    from rtrl.cli import bench, evaluate, export, plot, sweep, train
 
     parser = Parser(
         prog="rtrl",
@@ -28,6 +28,7 @@ def build_parser() -> Parser:
     train.add_parser(commands)
     evaluate.add_parser(commands)
     export.add_parser(commands)
+    sweep.add_parser(commands)
     bench.add_parser(commands)
     plot.add_parser(commands)
     return parser

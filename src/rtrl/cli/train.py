@@ -19,7 +19,7 @@ from rtrl.training import TrainConfig
 
 EPILOG = """\
 Every config field is a flag; defaults are the paper's (Table "Hyperparameters").
-The run folder (--out, default runs/<agent>-<env>-s<seed>) holds config.json,
+The run folder (--out, default runs/<agent>-<env>[-<tags>]-s<seed>) holds config.json,
 metrics.csv, TensorBoard events, curve.png and checkpoint/. Running the same command
 again resumes from the last checkpoint; a larger --steps extends a finished run.
 rtrl train --resume RUN_DIR continues a run from its config.json.

@@ -68,7 +68,9 @@ class TrainConfig:
     run); an env that cannot replay its episodes moves each one to the next episode end."""
 
     out: str | None = None
-    """Run folder; default runs/<agent>-<env>-s<seed> (the same command resumes)."""
+    """Run folder; default runs/<agent>-<env>[-<tags>]-s<seed>, a tag for each of
+    --no-real-time (e), --no-pop-art, --separate, --beta that is not the default (the
+    same command resumes)."""
 
     device: str = "cpu"
     """Torch device for the agent: cpu or cuda[:N]."""

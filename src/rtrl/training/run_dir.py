@@ -2,7 +2,7 @@
 
 Layout (docs/design.md, "Runs and files")::
 
-    runs/<agent>-<env>-s<seed>/
+    runs/<agent>-<env>[-<tags>]-s<seed>/   (default_run_dir; tags for ablations)
         config.json        fully resolved configs (compared on resume)
         versions.json      package versions and git commit (recorded, never compared)
         metrics.csv        one row per logging event (schema: rtrl.training.metrics)
@@ -19,7 +19,8 @@ import json
 import os
 import platform
 import subprocess
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import IO, Any
 
@@ -33,15 +34,42 @@ class RunDirError(RuntimeError):
     """A user-facing problem with the run folder (one clear line)."""
 
 
-def default_run_dir(agent: str, env_id: str, seed: int) -> Path:
-    """``runs/<agent>-<env>-s<seed>``: deterministic, so the same command resumes.
+def default_run_dir(
+    agent: str, env_id: str, seed: int, *, real_time: bool = True, agent_config: Any = None
+) -> Path:
+    """``runs/<agent>-<env>[-<tags>]-s<seed>``: deterministic, so the same command resumes.
+
+    The tags tell ablation runs apart, one for each of these settings that is not the
+    default: ``e`` (``--no-real-time``: the turn-based env E), ``no-popart``
+    (``--no-pop-art``), ``separate`` (``--separate``) and ``beta<β>`` (``--beta``). A ``/``
+    or ``:`` in the env id becomes ``_``. Other config differences share a folder: give them
+    ``--out``.
 
     Example:
         >>> str(default_run_dir("sac", "my_pkg.envs:Arm-v0", 3))
         'runs/sac-my_pkg.envs_Arm-v0-s3'
+        >>> from rtrl.agents import RTACConfig
+        >>> config = RTACConfig(pop_art=False, beta=0.4)
+        >>> str(default_run_dir("rtac", "Hopper-v5", 0, agent_config=config))
+        'runs/rtac-Hopper-v5-no-popart-beta0.4-s0'
     """
     name = env_id.replace("/", "_").replace(":", "_")  # module:Env-v0 ids too
-    return Path("runs") / f"{agent}-{name}-s{seed}"
+    tags = [] if real_time else ["e"]
+    if agent_config is not None:
+        defaults = {f.name: f.default for f in fields(agent_config)}
+        for field_name, tag in _TAGS.items():
+            value = getattr(agent_config, field_name, None)
+            if field_name in defaults and value != defaults[field_name]:
+                tags.append(tag(value))
+    return Path("runs") / "-".join([agent, name, *tags, f"s{seed}"])
+
+
+#: Agent config fields that tag the default run folder (ablations): field -> tag of a value.
+_TAGS: dict[str, Callable[[Any], str]] = {
+    "pop_art": lambda on: "popart" if on else "no-popart",
+    "separate": lambda on: "separate" if on else "merged",
+    "beta": lambda beta: f"beta{beta:g}",
+}
 
 
 @dataclass(frozen=True)

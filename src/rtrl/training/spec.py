@@ -50,7 +50,13 @@ class RunSpec:
     def run_dir(self) -> Path:
         if self.train.out is not None:
             return Path(self.train.out)
-        return default_run_dir(self.agent, self.env.id, self.train.seed)
+        return default_run_dir(
+            self.agent,
+            self.env.id,
+            self.train.seed,
+            real_time=self.env.real_time,
+            agent_config=self.agent_config,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, as written to config.json."""

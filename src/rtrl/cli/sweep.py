@@ -1,0 +1,179 @@
+"""``rtrl sweep PRESET|FILE --out DIR [--backend local|ray] [--workers N] [--dry-run] ...``."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from rtrl.cli.errors import UserError
+
+EPILOG = """\
+Each run is an ordinary run folder, DIR/<setting>/<env>/s<seed>/ (rtrl eval, export and
+plot work on it), its output in train.log; DIR/sweep.json holds the resolved grid.
+Finished runs are skipped and interrupted ones resume from their checkpoints, so the same
+command continues a sweep; Ctrl-C stops every run at a checkpoint. A failing run does not
+stop the others: it is reported at the end with the command that reruns just it.
+
+sweeps:
+"""
+
+
+def add_parser(commands: Any) -> None:
+    from rtrl.experiments.sweep_presets import SWEEP_PRESETS
+
+    epilog = EPILOG + "\n".join(f"  {s.name:14} {s.description}" for s in SWEEP_PRESETS.values())
+    parser = commands.add_parser(
+        "sweep",
+        help="run a grid of settings × envs × seeds (rtrl sweep tiny --out sweeps/tiny)",
+        description="Run a sweep (a named preset or a TOML file) locally or on a Ray cluster.",
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("sweep", metavar="PRESET|FILE", help="a sweep preset or a TOML file")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="sweep folder")
+    parser.add_argument(
+        "--backend", choices=["local", "ray"], default="local", help="[default: local]"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="runs at a time (local); 0: as many as the cores and the memory allow [default: 0]",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        metavar="N",
+        help="update threads per run; 0: cores / workers (local), 1 (ray) [default: 0]",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="Ray cluster to join: auto or host:port; default: start a local Ray instance",
+    )
+    parser.add_argument("--dry-run", action="store_true", help="list the runs and their cost")
+    narrow = parser.add_argument_group("narrowing (select part of the sweep)")
+    narrow.add_argument("--settings", nargs="+", metavar="LABEL", help="only these settings")
+    narrow.add_argument("--envs", nargs="+", metavar="ID", help="only these envs")
+    narrow.add_argument("--seeds", nargs="+", type=int, metavar="N", help="only these seeds")
+    narrow.add_argument("--steps", type=int, metavar="N", help="env steps per run instead")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rtrl.experiments import backends
+    from rtrl.experiments.sweep import SweepError, check_or_write_sweep_json, load_sweep
+
+    if args.workers < 0 or args.threads < 0:
+        raise UserError("--workers and --threads must be >= 0 (0: chosen for this machine)")
+    try:
+        sweep = load_sweep(args.sweep).narrowed(
+            envs=args.envs, seeds=args.seeds, steps=args.steps, settings=args.settings
+        )
+        runs = sweep.runs(args.out)
+    except ValueError as error:
+        raise UserError(str(error)) from None
+    if args.backend == "ray" and not args.dry_run:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise UserError("the ray backend needs Ray: pip install 'rtrl[ray]'") from None
+    workers, threads = _sizing(args, runs)
+    if args.dry_run:
+        _print_plan(sweep, runs, workers, threads, args.backend)
+        return 0
+    try:
+        check_or_write_sweep_json(sweep, args.out)
+    except SweepError as error:
+        raise UserError(str(error)) from None
+    display = _display(runs, workers, threads, args.backend)
+    try:
+        if args.backend == "ray":
+            from rtrl.experiments.ray_backend import run_ray
+
+            outcomes = run_ray(runs, threads=threads, address=args.address, on_event=display.event)
+        else:
+            outcomes = backends.run_local(
+                runs, workers=workers, threads=threads, on_event=display.event
+            )
+    except backends.BackendError as error:
+        raise UserError(str(error)) from None
+    finally:
+        display.close()
+    return _report(args, runs, outcomes)
+
+
+def _sizing(args: argparse.Namespace, runs: list[Any]) -> tuple[int, int]:
+    from rtrl.experiments import backends
+
+    if args.backend == "ray":
+        return len(runs), args.threads or 1
+    if args.workers:  # the user's count; threads share the cores unless given
+        cores = backends.usable_cores()
+        return args.workers, args.threads or max(1, cores // args.workers)
+    workers, threads = backends.default_workers(runs)
+    return workers, args.threads or threads
+
+
+def _print_plan(sweep: Any, runs: list[Any], workers: int, threads: int, backend: str) -> None:
+    from rtrl.experiments.sweep_cost import estimate
+
+    cost = estimate(runs, threads)
+    print(f"sweep {sweep.name}: {len(runs)} runs, {sweep.steps:,} steps each ({backend})")
+    for run_, hours in zip(runs, cost.hours, strict=True):
+        state = _state(run_.folder)
+        estimate_text = f"{hours:6.2f} CPU-h" if hours is not None else "     ? CPU-h"
+        print(f"  {run_.key:44} {state:10} {estimate_text}")
+    unknown = f" ({cost.unknown} runs without a measured rate)" if cost.unknown else ""
+    print(
+        f"estimated cost: {cost.total_hours:,.1f} CPU-hours{unknown}, measured on "
+        f"{cost.machine}; with {workers} workers × {threads} threads here: about "
+        f"{cost.total_hours / max(workers * threads, 1):,.1f} h"
+    )
+
+
+def _state(folder: Path) -> str:
+    if (folder / "finished.json").exists():
+        return "finished"
+    if (folder / "checkpoint").is_dir():
+        return "partial"
+    return "new"
+
+
+def _display(runs: list[Any], workers: int, threads: int, backend: str) -> Any:
+    from rtrl.cli.sweep_status import SweepStatus
+
+    return SweepStatus(runs, f"{backend}: {workers} workers × {threads} threads")
+
+
+def _report(args: argparse.Namespace, runs: list[Any], outcomes: list[Any]) -> int:
+    failed = [o for o in outcomes if o.status == "failed"]
+    interrupted = [o for o in outcomes if o.status in ("interrupted", "pending")]
+    done = [o for o in outcomes if o.status in ("finished", "already finished")]
+    print(
+        f"sweep: {len(done)} finished, {len(failed)} failed, {len(interrupted)} interrupted "
+        f"or pending, of {len(outcomes)} runs in {args.out}"
+    )
+    by_key = {run_.key: run_ for run_ in runs}
+    for outcome in failed:
+        failed_run = by_key[outcome.key]
+        rerun = [
+            "rtrl", "sweep", args.sweep, "--out", str(args.out),
+            "--settings", failed_run.setting, "--envs", failed_run.env,
+            "--seeds", str(failed_run.seed),
+        ]  # fmt: skip
+        if args.steps:
+            rerun += ["--steps", str(args.steps)]
+        print(f"  failed {outcome.key}: {outcome.error}", file=sys.stderr)
+        print(f"    log: {failed_run.folder / 'train.log'}", file=sys.stderr)
+        print(f"    rerun: {shlex.join(rerun)}", file=sys.stderr)
+    if interrupted:
+        print("interrupted: the same command continues the sweep", file=sys.stderr)
+        return 130
+    return 1 if failed else 0

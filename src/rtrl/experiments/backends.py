@@ -1,0 +1,376 @@
+"""Executing a sweep's runs: one run per process, in a local process pool or as Ray tasks.
+
+A run is anything with ``key``, ``spec`` and ``folder`` (:class:`RunLike`; the sweep's
+``SweepRun``). Each run trains in its own process (signals, thread count and allocator are
+per process, docs/design.md "Running many runs"), through :func:`execute`, which never
+raises for the run's failure: it returns a :class:`RunOutcome`. Resuming, skipping finished
+runs and the folder lock come from the run folder (:func:`rtrl.training.loop.train`), so
+running the same runs again continues them.
+
+Stopping: the first SIGINT/SIGTERM of the caller asks every running run to stop; each
+checkpoints at the step where it stopped and reports ``interrupted``; runs not started are
+reported ``pending``; a second signal stops the runs at once, each resuming from its last
+checkpoint. Events (:class:`RunEvent`) tell a status display when a run starts and ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import multiprocessing
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from types import FrameType
+from typing import Any, Literal, NamedTuple, Protocol, TextIO
+
+from rtrl.buffers.specs import available_memory_bytes
+from rtrl.training.checkpoint import checkpoint_step, latest_checkpoint
+from rtrl.training.loop import train
+from rtrl.training.spec import RunSpec, buffer_bytes
+
+#: Memory of a training process besides its replay buffer: peak RSS 380 MB measured for SAC
+#: on Pendulum-v1 and RTAC on HalfCheetah-v5 (256-unit networks, batch 256, a 2 000-row
+#: buffer), rounded up for larger MuJoCo models and allocator growth.
+RUN_OVERHEAD_BYTES = 512 * 2**20
+#: Each run's output (stdout and stderr, Python and C level) is appended to this file.
+LOG_FILE = "train.log"
+#: Seconds between two checks for signals and events while runs are going.
+POLL_S = 0.25
+
+Status = Literal["finished", "already finished", "interrupted", "failed", "pending"]
+
+
+class RunLike(Protocol):
+    """What the backends need of a run (``rtrl.experiments.sweep.SweepRun`` has it)."""
+
+    @property
+    def key(self) -> str: ...  # "setting/env/s<seed>"
+    @property
+    def spec(self) -> RunSpec: ...  # resolved; spec.train.out is the folder
+    @property
+    def folder(self) -> Path: ...
+
+
+class WorkerInfo(NamedTuple):
+    """Where a run trained: its process, host, and the CPUs it was given (its threads in
+    the local pool; the CPU resource Ray assigned to its task)."""
+
+    pid: int
+    node: str
+    cpus: float
+
+
+class RunOutcome(NamedTuple):
+    """How one run ended. ``step``: where it stands (resumes from) now; ``error``: one line
+    ``ExcType: message`` for ``failed`` (the traceback is in the run's train.log), the stop
+    message for an ``interrupted`` run stopped at once; ``seconds``: wall time of this try."""
+
+    key: str
+    status: Status
+    step: int
+    error: str | None = None
+    seconds: float = 0.0
+    worker: WorkerInfo | None = None
+
+
+class RunEvent(NamedTuple):
+    """For a status display: ``started`` (status ``running``, ``step`` the step it resumes
+    from) when a run's process begins it, ``finished`` (the outcome's status and step, and
+    the outcome) when it ends. Runs that never start get no event (they end ``pending``)."""
+
+    kind: Literal["started", "finished"]
+    key: str
+    status: str
+    step: int
+    outcome: RunOutcome | None = None
+
+
+EventHandler = Callable[[RunEvent], None]
+
+
+class BackendError(RuntimeError):
+    """A backend cannot run the sweep at all (one line for the CLI)."""
+
+
+class RayNotInstalled(BackendError):
+    """``--backend ray`` without Ray installed."""
+
+
+class _Run(NamedTuple):
+    """The part of a run a worker process receives (it needs no sweep module)."""
+
+    key: str
+    spec: RunSpec
+    folder: Path
+
+
+def execute(run: RunLike, threads: int) -> RunOutcome:
+    """Train ``run`` in this process with ``threads`` update threads; never raises for the
+    run's failure (an exception is reported ``failed``, KeyboardInterrupt ``interrupted``).
+
+    The process's stdout and stderr (Python objects and, where possible, file descriptors 1
+    and 2) go to ``folder/train.log`` (appended) while it trains; ``threads`` replaces the
+    spec's ``TrainConfig.threads``, which changes no result (rtrl.training.threads).
+    """
+    spec = run.spec
+    spec = dataclasses.replace(spec, train=dataclasses.replace(spec.train, threads=threads))
+    start = time.monotonic()
+    worker = WorkerInfo(os.getpid(), socket.gethostname(), float(threads))
+    try:
+        run.folder.mkdir(parents=True, exist_ok=True)
+        log = open(run.folder / LOG_FILE, "a", buffering=1, encoding="utf-8")  # noqa: SIM115
+    except OSError as exc:
+        return RunOutcome(run.key, "failed", 0, _one_line(exc), 0.0, worker)
+    error: str | None = None
+    with _output_to(log):
+        where = f"on {worker.node}, pid {worker.pid}, {threads} threads"
+        print(f"== {run.key}: started {_now()} {where}", file=log)
+        try:
+            result = train(spec)
+            status: Status = result.status  # type: ignore[assignment]
+            step = result.step
+        except KeyboardInterrupt as interrupt:  # a second signal (StoppedNow), or before train
+            status, step, error = "interrupted", _resume_step(run.folder), str(interrupt) or None
+        except Exception as exc:
+            traceback.print_exc()
+            status, step, error = "failed", _resume_step(run.folder), _one_line(exc)
+        seconds = time.monotonic() - start
+        print(f"== {run.key}: {status} at step {step} after {seconds:.1f} s", file=log)
+    return RunOutcome(run.key, status, step, error, seconds, worker)
+
+
+@contextlib.contextmanager
+def _output_to(log: TextIO) -> Iterator[None]:
+    """Point sys.stdout/sys.stderr and, where they exist, fds 1 and 2 at ``log``; close it."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    saved: list[int] = []
+    with contextlib.suppress(OSError):  # no fds 1/2 (a daemon): Python level only
+        saved = [os.dup(1), os.dup(2)]
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+    try:
+        with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+            yield
+    finally:
+        log.flush()
+        for fd, copy in zip((1, 2), saved, strict=False):
+            os.dup2(copy, fd)
+            os.close(copy)
+        log.close()
+
+
+def _one_line(error: BaseException) -> str:
+    message = " ".join(str(error).split())
+    return f"{type(error).__name__}: {message}" if message else type(error).__name__
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S")
+
+
+def _resume_step(folder: Path) -> int:
+    """The step of the run folder's latest complete checkpoint (0 without one)."""
+    checkpoint = latest_checkpoint(folder / "checkpoint")
+    return checkpoint_step(checkpoint) if checkpoint is not None else 0
+
+
+class Sizing(NamedTuple):
+    """How many runs train at once, and the update threads of each."""
+
+    workers: int
+    threads: int
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask on Linux)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+_BUFFER_BYTES: dict[tuple[str, int], int] = {}
+
+
+def run_memory_bytes(run: RunLike) -> int:
+    """The memory a run needs: its full replay buffer (cached per env and capacity; the
+    first call builds the env once) plus :data:`RUN_OVERHEAD_BYTES`."""
+    spec = run.spec
+    key = (json.dumps(dataclasses.asdict(spec.env), sort_keys=True), spec.train.buffer_capacity)
+    if key not in _BUFFER_BYTES:
+        _BUFFER_BYTES[key] = buffer_bytes(spec)
+    return _BUFFER_BYTES[key] + RUN_OVERHEAD_BYTES
+
+
+def default_workers(
+    runs: Sequence[RunLike],
+    cores: int | None = None,
+    available_memory: int | None = None,
+    per_run_bytes: Callable[[RunLike], int] | None = None,
+) -> Sizing:
+    """As many workers as the runs, the cores and the memory allow; the cores shared out.
+
+    ``workers = min(runs, cores, available // largest run)`` (at least 1), ``threads =
+    cores // workers`` (at least 1). Defaults: :func:`usable_cores`,
+    :func:`~rtrl.buffers.specs.available_memory_bytes` (unknown: memory sets no limit) and
+    :func:`run_memory_bytes`.
+    """
+    cores = usable_cores() if cores is None else cores
+    available = available_memory_bytes() if available_memory is None else available_memory
+    workers = min(len(runs), cores)
+    if available is not None and runs:
+        largest = max((per_run_bytes or run_memory_bytes)(run) for run in runs)
+        workers = min(workers, available // max(largest, 1))
+    workers = max(1, workers)
+    return Sizing(workers, max(1, cores // workers))
+
+
+class _StopRequests:
+    """Counts SIGINT/SIGTERM while installed (in the main thread; elsewhere, none arrive)."""
+
+    def __init__(self, forward: Callable[[int], None] = lambda signum: None) -> None:
+        self.count, self._forward = 0, forward
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.count += 1
+        self._forward(signum)
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[_StopRequests]:
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        sigs = (signal.SIGINT, signal.SIGTERM)
+        previous = {s: signal.signal(s, self._on_signal) for s in sigs}
+        try:
+            yield self
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
+def _ignore(event: RunEvent) -> None:
+    pass
+
+
+@dataclasses.dataclass
+class _Child:
+    process: Any  # a spawned multiprocessing Process
+    conn: Connection  # the read end of its pipe: a started RunEvent, then the RunOutcome
+    outcome: RunOutcome | None = None
+
+
+def run_local(
+    runs: Sequence[RunLike], workers: int, threads: int, on_event: EventHandler | None = None
+) -> list[RunOutcome]:
+    """Train ``runs`` in a pool of ``workers`` processes; the outcomes in the runs' order.
+
+    Each run gets a fresh spawned process (its own signals, threads and allocator) with
+    ``threads`` update threads (and ``OMP_NUM_THREADS``). A run that fails, or whose process
+    dies, is reported ``failed`` and the others go on. The children run in process groups of
+    their own, so a terminal's Ctrl-C reaches only this process, which forwards each
+    SIGINT/SIGTERM once to every running child (one: checkpoint and stop; two: stop now),
+    starts no more runs, waits for the running ones and reports the rest ``pending``. A
+    child whose parent dies stops as on SIGTERM. (Spawned children import the caller's
+    ``__main__``: a script that calls this needs the ``if __name__ == "__main__":`` guard.)
+    """
+    if workers < 1 or threads < 0:
+        raise ValueError(f"workers must be >= 1 and threads >= 0, got {workers} and {threads}")
+    emit, context = on_event or _ignore, multiprocessing.get_context("spawn")
+    pending, running = deque(range(len(runs))), dict[int, _Child]()
+    outcomes: dict[int, RunOutcome] = {}
+
+    def forward(signum: int) -> None:
+        for child in list(running.values()):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child.process.pid, signum)
+
+    with _StopRequests(forward).installed() as stop:
+        try:
+            while running or (pending and not stop.count):
+                while pending and len(running) < workers and not stop.count:
+                    index, asked = pending.popleft(), stop.count
+                    child = running[index] = _spawn(context, runs[index], threads)
+                    if stop.count != asked:  # a signal came while it was being started
+                        with contextlib.suppress(ProcessLookupError):
+                            os.kill(child.process.pid, signal.SIGINT)
+                wait(
+                    [c.conn for c in running.values()]
+                    + [c.process.sentinel for c in running.values()],
+                    POLL_S,
+                )
+                for index, child in list(running.items()):
+                    if _poll(child, runs[index], bool(stop.count), emit):
+                        outcomes[index] = running.pop(index).outcome  # type: ignore[assignment]
+        finally:  # only when on_event raised: stop the children as on SIGTERM
+            for child in running.values():
+                child.process.terminate()
+                child.process.join()
+    for index in pending:
+        outcomes[index] = RunOutcome(runs[index].key, "pending", _resume_step(runs[index].folder))
+    return [outcomes[index] for index in range(len(runs))]
+
+
+def _spawn(context: Any, run: RunLike, threads: int) -> _Child:
+    reader, writer = context.Pipe(duplex=False)
+    args = (_Run(run.key, run.spec, run.folder), threads, writer, os.getpid())
+    process = context.Process(target=_child_main, args=args, name=f"rtrl {run.key}")
+    process.start()
+    writer.close()  # the child holds the write end: EOF when it exits
+    return _Child(process, reader)
+
+
+def _poll(child: _Child, run: RunLike, stopping: bool, emit: EventHandler) -> bool:
+    """Read the child's messages; True once it has exited (its outcome then set)."""
+    with contextlib.suppress(EOFError, OSError):
+        while child.conn.poll():
+            message = child.conn.recv()
+            if isinstance(message, RunOutcome):
+                child.outcome = message
+                emit(RunEvent("finished", message.key, message.status, message.step, message))
+            else:
+                emit(message)
+    if child.process.is_alive():
+        return False
+    child.process.join()
+    child.conn.close()
+    if child.outcome is None:  # it died without reporting: killed, or crashed in C code
+        code = child.process.exitcode
+        why = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}"
+        status: Status = "interrupted" if stopping else "failed"
+        child.outcome = RunOutcome(run.key, status, _resume_step(run.folder), f"its process {why}")
+        emit(RunEvent("finished", run.key, status, child.outcome.step, child.outcome))
+    return True
+
+
+def _child_main(run: _Run, threads: int, conn: Connection, parent: int) -> None:
+    """A spawned worker: own process group, thread limits, a parent watchdog, one run."""
+    os.setpgid(0, 0)  # a terminal's Ctrl-C goes to the parent only, which forwards it once
+    if threads > 0:  # for libraries and subprocesses started from here; train sets torch's
+        os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    try:
+        conn.send(RunEvent("started", run.key, "running", _resume_step(run.folder)))
+        outcome = execute(run, threads)
+    except KeyboardInterrupt:  # stopped before the run began
+        outcome = RunOutcome(run.key, "interrupted", _resume_step(run.folder))
+    conn.send(outcome)
+    conn.close()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(POLL_S)
+    os.kill(os.getpid(), signal.SIGTERM)  # the pool is gone: checkpoint and stop

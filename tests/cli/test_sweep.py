@@ -1,0 +1,157 @@
+"""``rtrl sweep``: dry runs, a tiny sweep end to end, failures reported with a rerun
+command, refused definitions, the Ray extra's message."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.cli_runner import run_rtrl
+from tests.training.runlib import metrics_without_time
+
+FAILING = "tests.experiments.failing_env:Failing-v0"
+
+#: Two settings on Pendulum, one of them on an env whose 50th step raises.
+SWEEP_TOML = f"""
+name = "mixed"
+description = "one good setting, one on a failing env"
+envs = ["Pendulum-v1", "{FAILING}"]
+seeds = [0]
+steps = 150
+[train]
+start_training = 60
+eval_every = 150
+eval_episodes = 1
+log_every = 50
+checkpoint_every = 100
+buffer_capacity = 1000
+[[settings]]
+label = "sac"
+agent = "sac"
+[settings.overrides]
+hidden_sizes = [16, 16]
+batch_size = 16
+"""
+
+
+def test_a_dry_run_lists_the_runs_and_their_cost_without_writing(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    result = run_rtrl("sweep", "paper-fig1", "--out", str(out), "--dry-run", "--seeds", "0", "1")
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0] == "sweep paper-fig1: 24 runs, 1,000,000 steps each (local)"
+    assert sum("/s0 " in line or "/s1 " in line for line in lines) == 24
+    assert "sac-e/Hopper-v5/s0" in result.stdout
+    assert "sac-rtmdp/Reacher-v5/s1" in result.stdout
+    assert lines[-1].startswith("estimated cost: ")
+    assert not out.exists()
+
+
+def test_a_tiny_sweep_runs_and_the_same_command_skips_its_finished_runs(tmp_path: Path) -> None:
+    out = tmp_path / "tiny"
+    first = run_rtrl("sweep", "tiny", "--out", str(out), "--workers", "2", "--threads", "1")
+    assert first.returncode == 0, first.stderr
+    assert "sweep: 4 finished, 0 failed" in first.stdout
+    grid = json.loads((out / "sweep.json").read_text())
+    runs = sorted(p.parent.relative_to(out).as_posix() for p in out.glob("*/*/*/finished.json"))
+    assert runs == [
+        "rtac/Pendulum-v1/s0",
+        "rtac/Pendulum-v1/s1",
+        "sac-e/Pendulum-v1/s0",
+        "sac-e/Pendulum-v1/s1",
+    ]
+    assert grid["name"] == "tiny"
+    rows = metrics_without_time(out / "sac-e" / "Pendulum-v1" / "s1" / "metrics.csv")
+    assert rows[-1]["phase"] == "eval"
+    config = json.loads((out / "sac-e" / "Pendulum-v1" / "s1" / "config.json").read_text())
+    assert (config["env"]["real_time"], config["train"]["seed"]) == (False, 1)
+    assert "finished" in (out / "rtac" / "Pendulum-v1" / "s0" / "train.log").read_text()
+    again = run_rtrl("sweep", "tiny", "--out", str(out), "--seeds", "1")
+    assert again.returncode == 0, again.stderr
+    assert "sweep: 2 finished, 0 failed" in again.stdout
+
+
+def test_a_failing_run_is_reported_with_the_command_that_reruns_it(tmp_path: Path) -> None:
+    definition = tmp_path / "mixed.toml"
+    definition.write_text(SWEEP_TOML)
+    out = tmp_path / "mixed"
+    result = run_rtrl("sweep", str(definition), "--out", str(out), "--workers", "2")
+    assert result.returncode == 1
+    assert "sweep: 1 finished, 1 failed" in result.stdout
+    failed = "sac/tests.experiments.failing_env-Failing-v0/s0"
+    assert f"failed {failed}: RuntimeError: the pendulum broke at step 50" in result.stderr
+    rerun = f"rtrl sweep {definition} --out {out} --settings sac --envs {FAILING} --seeds 0"
+    assert f"rerun: {rerun}" in result.stderr
+    assert (out / "sac" / "Pendulum-v1" / "s0" / "finished.json").exists()
+    assert "Traceback" in (out / failed / "train.log").read_text()
+
+
+def test_a_changed_definition_on_an_existing_folder_is_refused(tmp_path: Path) -> None:
+    definition = tmp_path / "mixed.toml"
+    definition.write_text(SWEEP_TOML.replace(f', "{FAILING}"', ""))
+    out = tmp_path / "mixed"
+    assert run_rtrl("sweep", str(definition), "--out", str(out), "--dry-run").returncode == 0
+    assert run_rtrl("sweep", str(definition), "--out", str(out), "--steps", "60").returncode == 0
+    definition.write_text(definition.read_text().replace("batch_size = 16", "batch_size = 8"))
+    refused = run_rtrl("sweep", str(definition), "--out", str(out), "--steps", "60")
+    assert refused.returncode == 2
+    assert refused.stderr.count("\n") == 1
+    assert "'sac'" in refused.stderr
+
+
+def test_unknown_presets_and_narrowing_names_are_one_line_errors(tmp_path: Path) -> None:
+    unknown = run_rtrl("sweep", "paper-fig9", "--out", str(tmp_path / "x"), "--dry-run")
+    assert unknown.returncode == 2
+    assert "paper-fig1" in unknown.stderr  # the valid names are listed
+    narrowed = run_rtrl("sweep", "tiny", "--out", str(tmp_path / "x"), "--envs", "Hopper-v5")
+    assert narrowed.returncode == 2
+    assert "Hopper-v5" in narrowed.stderr
+    assert narrowed.stderr.count("\n") == 1
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    result = run_rtrl("sweep", "tiny", "--out", str(tmp_path / "t"), "--backend", "ray")
+    assert result.returncode == 2
+    assert "pip install 'rtrl[ray]'" in result.stderr
+
+
+def test_the_status_counts_runs_and_reads_their_progress_from_the_folders(tmp_path: Path) -> None:
+    import io
+
+    from rtrl.cli.sweep_status import SweepStatus, last_step
+    from rtrl.experiments import load_sweep
+    from rtrl.experiments.backends import RunEvent
+
+    runs = load_sweep("tiny").runs(tmp_path)
+    metrics = runs[0].folder / "metrics.csv"
+    metrics.parent.mkdir(parents=True)
+    metrics.write_text("step,phase\n100,train\n200,train\n250,tra")  # a row being written
+    assert last_step(metrics) == 200
+    assert last_step(tmp_path / "none.csv") == 0
+    stream = io.StringIO()
+    status = SweepStatus(runs, "local: 2 workers × 1 threads", stream=stream)
+    try:
+        status.event(RunEvent("started", runs[0].key, "running", 200))
+        status.event(RunEvent("started", runs[1].key, "running", 0))
+        status.event(RunEvent("finished", runs[1].key, "failed", 40))
+        status.event(RunEvent("finished", runs[2].key, "already finished", 300))
+        assert status.counts() == {
+            "finished": 1,
+            "running": 1,
+            "failed": 1,
+            "interrupted": 0,
+            "pending": 1,
+        }
+        line = status.line()
+        assert line.startswith("sweep (local: 2 workers × 1 threads): 1 finished, 1 running, ")
+        # 200 read from the folder, 40 of the failed run, 300 of the finished one
+        assert "540/1,200 steps" in line
+        assert line.endswith("ETA ?")  # no rate measured yet
+    finally:
+        status.close()

@@ -1,0 +1,285 @@
+"""Sweep backends: a local process pool and Ray tasks running tiny Pendulum sweeps.
+
+The reference sweep (2 settings × 2 seeds, 400 steps, 2 workers) runs once per module; the
+interrupted-and-resumed sweeps are compared with it, metric by metric (all but ``time_*``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rtrl.experiments import backends, ray_backend
+from rtrl.experiments.backends import RunEvent, RunOutcome, default_workers, execute, run_local
+from rtrl.experiments.sweep import SweepRun
+from rtrl.training.spec import RunSpec, buffer_bytes
+from tests.training.runlib import checkpoint_steps, metrics_without_time, tiny_spec
+
+ROOT = Path(__file__).resolve().parents[2]
+STEPS = 400  # checkpoints at 170, 340 and 400
+FAILING = "tests.experiments.failing_env:Failing-v0"
+CRASHING = "tests.experiments.failing_env:Crashing-v0"
+
+
+Run = SweepRun  # what the sweep data model gives a backend
+
+
+def tiny_runs(
+    root: Path,
+    settings: tuple[str, ...] = ("sac", "rtac"),
+    seeds: tuple[int, ...] = (0, 1),
+    env: str = "Pendulum-v1",
+    steps: int = STEPS,
+) -> list[Run]:
+    """The tiny run (tests/training/runlib.py) for each setting (an agent) and seed."""
+    runs = []
+    for agent in settings:
+        for seed in seeds:
+            name = env.rsplit(":", 1)[-1]
+            folder = root / agent / name / f"s{seed}"
+            spec = tiny_spec(folder, agent, env=env, steps=steps, seed=seed)
+            runs.append(Run(agent, name, seed, spec, folder))
+    return runs
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Run], list[Any]]:
+    """The uninterrupted tiny sweep, its outcomes and its events."""
+    runs = tiny_runs(tmp_path_factory.mktemp("reference"))
+    events: list[RunEvent] = []
+    outcomes = run_local(runs, workers=2, threads=1, on_event=events.append)
+    return runs, [outcomes, events]
+
+
+def test_a_local_sweep_trains_every_run_in_its_own_process(reference: Any) -> None:
+    runs, (outcomes, events) = reference
+    assert [o.key for o in outcomes] == [r.key for r in runs]
+    assert [(o.status, o.step, o.error) for o in outcomes] == [("finished", STEPS, None)] * 4
+    pids = {o.worker.pid for o in outcomes}
+    assert len(pids) == 4
+    assert os.getpid() not in pids
+    assert {o.worker.cpus for o in outcomes} == {1.0}
+    for run in runs:
+        assert (run.folder / "metrics.csv").exists()
+        assert checkpoint_steps(run.folder)[-1] == STEPS
+        assert f"{run.key}: finished at step {STEPS}" in (run.folder / "train.log").read_text()
+        kinds = [(e.kind, e.status, e.step) for e in events if e.key == run.key]
+        assert kinds == [("started", "running", 0), ("finished", "finished", STEPS)]
+
+
+def test_a_finished_sweep_run_again_skips_every_run(reference: Any) -> None:
+    runs = reference[0][:2]
+    outcomes = run_local(runs, workers=2, threads=1)
+    assert [(o.key, o.status, o.step) for o in outcomes] == [
+        (r.key, "already finished", STEPS) for r in runs
+    ]
+
+
+def test_failing_and_crashing_runs_are_reported_while_the_others_finish(tmp_path: Path) -> None:
+    runs = [
+        *tiny_runs(tmp_path, ("sac",), (0,), env=FAILING),
+        *tiny_runs(tmp_path, ("sac",), (0,), env=CRASHING),
+        *tiny_runs(tmp_path, ("sac",), (0,), steps=200),
+    ]
+    failing, crashing, good = run_local(runs, workers=2, threads=2)
+    assert failing == failing._replace(
+        status="failed", step=0, error="RuntimeError: the pendulum broke at step 50"
+    )
+    log = (runs[0].folder / "train.log").read_text()
+    assert "Traceback (most recent call last)" in log
+    assert "failed at step 0" in log
+    assert (crashing.status, crashing.step) == ("failed", 0)
+    assert crashing.error == "its process killed by SIGKILL"
+    assert (good.status, good.step) == ("finished", 200)
+    with open(runs[2].folder / "metrics.csv", newline="") as handle:
+        rows = [row for row in csv.DictReader(handle) if row["phase"] == "train"]
+    assert {row["time_threads"] for row in rows} == {"2"}  # the spec's 1 replaced
+
+
+def test_execute_reports_a_failure_and_gives_the_process_its_output_back(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    (run,) = tiny_runs(tmp_path, ("sac",), (0,), env=FAILING)
+    outcome = execute(run, threads=1)
+    print("after the run")
+    os.write(2, b"fd 2 after the run\n")
+    assert (outcome.status, outcome.error) == (
+        "failed",
+        "RuntimeError: the pendulum broke at step 50",
+    )
+    assert outcome.worker is not None
+    assert outcome.worker.pid == os.getpid()
+    captured = capfd.readouterr()
+    assert "after the run" in captured.out
+    assert "fd 2 after the run" in captured.err
+    assert "Traceback" not in captured.err
+    assert "RuntimeError: the pendulum broke" in (run.folder / "train.log").read_text()
+
+
+SWEEP_SCRIPT = """
+import json, sys
+from pathlib import Path
+from rtrl.experiments import backends
+from tests.experiments.test_backends import tiny_runs
+runs = tiny_runs(Path(sys.argv[1]))
+if sys.argv[2] == "ray":
+    outcomes = ray_backend.run_ray(runs, threads=1)
+else:
+    outcomes = backends.run_local(runs, workers=2, threads=1)
+print(json.dumps([[o.key, o.status, o.step] for o in outcomes]))
+sys.exit(130 if any(o.status in ("interrupted", "pending") for o in outcomes) else 0)
+"""
+
+
+def interrupted_sweep(root: Path, backend: str) -> list[list[Any]]:
+    """Run the tiny sweep in a subprocess, SIGINT it once a run has a checkpoint, and
+    return its outcomes (key, status, step)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    process = subprocess.Popen(
+        [sys.executable, "-c", SWEEP_SCRIPT, str(root), backend],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not any(root.glob("*/*/*/checkpoint/step-*/state.pt")):
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "no checkpoint appeared"
+            time.sleep(0.05)
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=120)
+    finally:  # the sweep catches SIGTERM (to checkpoint), so a hung one is killed
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 130, err
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def check_resumes_to_the_reference(
+    root: Path, stopped: list[list[Any]], reference: Any, workers: int, threads: int = 1
+) -> None:
+    runs, _ = reference
+    assert {status for _, status, _ in stopped} <= {"interrupted", "pending", "finished"}
+    # the run that had checkpointed at 170 when the signal came checkpointed where it stopped
+    assert any(status == "interrupted" and 170 < step < STEPS for _, status, step in stopped)
+    resumed = tiny_runs(root)
+    for (key, status, step), run in zip(stopped, resumed, strict=True):
+        assert key == run.key
+        if status == "interrupted":  # 0: stopped before its first checkpoint
+            assert step == ([0, *checkpoint_steps(run.folder)])[-1]
+    outcomes = run_local(resumed, workers=workers, threads=threads)
+    assert {o.status for o in outcomes} <= {"finished", "already finished"}
+    for run, done in zip(runs, resumed, strict=True):
+        expected = metrics_without_time(run.folder / "metrics.csv")
+        assert metrics_without_time(done.folder / "metrics.csv") == expected, run.key
+
+
+def test_a_local_sweep_stopped_by_sigint_resumes_to_the_uninterrupted_metrics(
+    tmp_path: Path, reference: Any
+) -> None:
+    stopped = interrupted_sweep(tmp_path, "local")
+    assert "pending" in {status for _, status, _ in stopped}  # 2 workers, 4 runs
+    check_resumes_to_the_reference(tmp_path, stopped, reference, workers=4)
+
+
+def test_default_workers_takes_as_many_as_cores_and_memory_allow(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    runs: list[Any] = [object()] * 8
+    gb = 10**9
+
+    def sizing(cores: int, memory: int | None, runs: list[Any] = runs) -> tuple[int, int]:
+        return default_workers(runs, cores, memory, per_run_bytes=lambda run: 3 * gb)
+
+    assert sizing(16, 10 * gb) == (3, 5)  # memory: 10 // 3 workers, 16 // 3 threads each
+    assert sizing(4, 100 * gb) == (4, 1)  # cores
+    assert sizing(16, 100 * gb, runs[:2]) == (2, 8)  # runs
+    assert sizing(16, 2 * gb) == (1, 16)  # not even one fits: one at a time
+    monkeypatch.setattr(backends, "usable_cores", lambda: 6)
+    monkeypatch.setattr(backends, "available_memory_bytes", lambda: None)  # unknown: no limit
+    assert default_workers(runs, per_run_bytes=lambda run: 3 * gb) == (6, 1)
+
+
+def test_run_memory_bytes_is_the_buffer_plus_overhead_measured_once_per_env(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    runs = tiny_runs(tmp_path)
+    expected = buffer_bytes(runs[0].spec) + backends.RUN_OVERHEAD_BYTES
+    calls: list[RunSpec] = []
+    monkeypatch.setattr(backends, "_BUFFER_BYTES", {})
+    monkeypatch.setattr(backends, "buffer_bytes", lambda spec: calls.append(spec) or 1000)
+    assert [backends.run_memory_bytes(run) for run in runs] == [
+        1000 + backends.RUN_OVERHEAD_BYTES
+    ] * 4
+    assert len(calls) == 1  # one env, one capacity
+    monkeypatch.undo()
+    assert backends.run_memory_bytes(runs[0]) == expected
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    with pytest.raises(backends.RayNotInstalled, match=r"pip install 'rtrl\[ray\]'"):
+        ray_backend.run_ray([], threads=1)
+
+
+def test_a_local_ray_instance_too_small_for_a_run_is_refused_up_front() -> None:
+    class Ray:  # a local instance with 2 CPUs and 4 GB for tasks
+        @staticmethod
+        def cluster_resources() -> dict[str, float]:
+            return {"CPU": 2.0, "memory": 4e9}
+
+    ray_backend._check_local_ray(Ray, threads=2, need=4 * 10**9)  # fits exactly
+    with pytest.raises(backends.BackendError, match="asks for 3 CPUs; this machine has 2"):
+        ray_backend._check_local_ray(Ray, threads=3, need=10**9)
+    with pytest.raises(backends.BackendError, match=r"needs 5.0 GB; .* offers 4.0"):
+        ray_backend._check_local_ray(Ray, threads=1, need=5 * 10**9)
+
+
+@pytest.mark.slow
+def test_ray_runs_each_run_as_a_task_with_its_cpus(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    runs = [
+        *tiny_runs(tmp_path, ("sac",), (0, 1), steps=200),
+        *tiny_runs(tmp_path, ("sac",), (0,), env=FAILING),
+        *tiny_runs(tmp_path, ("sac",), (0,), env=CRASHING),
+    ]
+    events: list[RunEvent] = []
+    outcomes: list[RunOutcome] = ray_backend.run_ray(runs, threads=2, on_event=events.append)
+    first, second, failing, crashing = outcomes
+    assert [(o.status, o.step) for o in (first, second)] == [("finished", 200)] * 2
+    assert failing.error == "RuntimeError: the pendulum broke at step 50"
+    assert (crashing.status, crashing.worker) == ("failed", None)
+    assert crashing.error is not None
+    assert crashing.error.startswith("WorkerCrashedError"), crashing.error
+    workers = [o.worker for o in outcomes[:3]]
+    assert all(w is not None and w.cpus == 2.0 for w in workers)  # Ray's assigned CPU
+    pids = {w.pid for w in workers if w is not None}
+    assert len(pids) == 3  # a fresh worker process per run
+    assert os.getpid() not in pids
+    for run in runs[:3]:
+        kinds = [e.kind for e in events if e.key == run.key]
+        assert kinds == ["started", "finished"]
+
+
+@pytest.mark.slow
+def test_a_ray_sweep_stopped_by_sigint_resumes_to_the_uninterrupted_metrics(
+    tmp_path: Path, reference: Any
+) -> None:
+    pytest.importorskip("ray")
+    stopped = interrupted_sweep(tmp_path, "ray")
+    check_resumes_to_the_reference(tmp_path, stopped, reference, workers=1, threads=2)
