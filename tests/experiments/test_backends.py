@@ -128,7 +128,7 @@ def test_execute_reports_a_failure_and_gives_the_process_its_output_back(
 SWEEP_SCRIPT = """
 import json, sys
 from pathlib import Path
-from rtrl.experiments import backends
+from rtrl.experiments import backends, ray_backend
 from tests.experiments.test_backends import tiny_runs
 runs = tiny_runs(Path(sys.argv[1]))
 if sys.argv[2] == "ray":
