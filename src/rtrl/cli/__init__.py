@@ -1,5 +1,5 @@
 """The ``rtrl`` command: ``rtrl train``, ``rtrl eval``, ``rtrl export``, ``rtrl sweep``,
-``rtrl bench``, ``rtrl plot``.
+``rtrl bench``, ``rtrl plot``, ``rtrl report``.
 
 The CLI only parses typed configs and calls the library; user errors end with one line on
 stderr and a non-zero exit status, never a traceback (usage errors: status 2, from the
@@ -17,7 +17,7 @@ from rtrl.cli.parser import Parser
 
 
 def build_parser() -> Parser:
-    from rtrl.cli import bench, evaluate, export, plot, sweep, train
+    from rtrl.cli import bench, evaluate, export, plot, report, sweep, train
 
     parser = Parser(
         prog="rtrl",
@@ -31,6 +31,7 @@ def build_parser() -> Parser:
     sweep.add_parser(commands)
     bench.add_parser(commands)
     plot.add_parser(commands)
+    report.add_parser(commands)
     return parser
 
 

@@ -1,0 +1,61 @@
+"""``rtrl report SWEEP_DIR [--out DIR]``: statistics and a verdict on each paper claim.
+
+Prints Markdown; writes ``report.json``, ``report.csv`` (one row per env × setting) and
+the figures ``report-claims.png`` and ``report-aggregate.png`` (each with a PDF beside it)
+into ``SWEEP_DIR`` or ``--out DIR`` (docs/report.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rtrl.cli.errors import UserError
+
+
+def add_parser(commands: Any) -> None:
+    parser = commands.add_parser(
+        "report",
+        help="per-env statistics of a sweep and a verdict on each claim of the paper",
+        description=(
+            "Read a sweep folder (one holding sweep.json): per env and setting the final "
+            "return and AUC (mean and 95% CI over seeds), per claim of the paper that the "
+            "sweep covers a one-sided Welch t-test per env and a verdict. Prints Markdown; "
+            "writes report.json, report.csv and two figures into SWEEP_DIR (or --out DIR). See "
+            "docs/report.md."
+        ),
+    )
+    parser.add_argument("sweep_dir", type=Path, metavar="SWEEP_DIR", help="a sweep folder")
+    parser.add_argument("--out", type=Path, help="write report.json/.csv here [SWEEP_DIR]")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the report, print it, write its files."""
+    from rtrl.experiments.curves import CurveError, is_sweep_dir, read_sweep
+    from rtrl.experiments.figures import plot_aggregate, plot_claims
+    from rtrl.experiments.report import build_report, markdown, stats_csv
+
+    if not is_sweep_dir(args.sweep_dir):
+        raise UserError(f"{str(args.sweep_dir)!r} is not a sweep folder (no sweep.json in it)")
+    try:
+        report = build_report(read_sweep(args.sweep_dir))
+    except CurveError as error:
+        raise UserError(str(error)) from None
+    out = args.out or args.sweep_dir
+    text = markdown(report)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.json").write_text(
+            json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n"
+        )
+        (out / "report.csv").write_text(stats_csv(report))
+        plot_claims(report, out / "report-claims.png")
+        plot_aggregate(report.aggregate, out / "report-aggregate.png")
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise UserError(f"cannot write the report into {str(out)!r}: {reason}") from None
+    print(text, end="")
+    return 0

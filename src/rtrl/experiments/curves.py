@@ -1,0 +1,193 @@
+"""Evaluation curves of a sweep folder: reading, the paper's smoothing and summary numbers.
+
+A sweep folder (docs/sweeps.md) holds ``sweep.json`` and one run folder per
+``<setting>/<env>/s<seed>``; each run's ``metrics.csv`` has an ``eval`` row per test. This
+module reads those rows into :class:`RunCurve` s and computes what the figures and the
+report show (docs/report.md):
+
+- :func:`smooth`: the paper's smoothing (Ramstedt & Pal 2019, §5: "a centred moving average
+  over 10 % of the test returns"), a centred window of ``max(1, round(0.1·n))`` evaluations
+  of one run that shrinks at the edges;
+- :func:`band`: mean and Student-t 95 % confidence band over seeds, per step, of the
+  smoothed runs;
+- :func:`final_return` (the mean of the last 10 % of a run's evaluations) and :func:`auc`
+  (the trapezoid over env steps divided by the step span).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats
+
+from rtrl.experiments.sweep import env_folder_name
+from rtrl.training.metrics import read_metrics
+
+
+class CurveError(ValueError):
+    """A folder that is not a readable sweep (one line for the CLI)."""
+
+
+@dataclass(frozen=True)
+class RunCurve:
+    """The eval rows of one run: ``steps`` and ``returns``, both ``(n,)``, steps ascending."""
+
+    steps: np.ndarray
+    returns: np.ndarray
+    seed: int = 0
+    start_training: int | None = None
+    """The run's ``start_training`` (from its config), if known: evaluations before it are
+    of the untrained policy."""
+
+
+@dataclass
+class SweepCurves:
+    """Every run of a sweep folder that has at least one evaluation.
+
+    ``runs[(setting, env)]`` lists the runs of a setting on an env (env ids as in
+    sweep.json), seeds ascending; ``settings`` and ``envs`` keep sweep.json's order.
+    """
+
+    name: str
+    settings: list[str]
+    envs: list[str]
+    runs: dict[tuple[str, str], list[RunCurve]] = field(default_factory=dict)
+
+    def of(self, setting: str, env: str) -> list[RunCurve]:
+        """The runs of ``setting`` on ``env`` (empty if none)."""
+        return self.runs.get((setting, env), [])
+
+
+def is_sweep_dir(path: str | Path) -> bool:
+    """True for a folder holding ``sweep.json``."""
+    return Path(path, "sweep.json").is_file()
+
+
+def read_run(run_dir: Path) -> RunCurve:
+    """The eval rows of ``run_dir/metrics.csv`` (no rows: empty arrays)."""
+    rows = [r for r in read_metrics(run_dir / "metrics.csv") if r["phase"] == "eval"]
+    rows = [r for r in rows if r["return_mean"]]
+    by_step = {int(r["step"]): float(r["return_mean"]) for r in rows}  # a resumed duplicate
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    returns = np.array([by_step[s] for s in steps.tolist()], dtype=np.float64)
+    seed = int(run_dir.name[1:]) if run_dir.name[1:].isdigit() else 0
+    return RunCurve(steps, returns, seed, _start_training(run_dir))
+
+
+def _start_training(run_dir: Path) -> int | None:
+    try:
+        config = json.loads((run_dir / "config.json").read_text())
+        return int(config["train"]["start_training"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def read_sweep(sweep_dir: str | Path) -> SweepCurves:
+    """The curves of every run folder of ``sweep_dir`` listed in its sweep.json.
+
+    Raises:
+        CurveError: no or unreadable sweep.json, or no run with an evaluation yet.
+    """
+    path = Path(sweep_dir, "sweep.json")
+    try:
+        data = json.loads(path.read_text())
+        settings = [s["label"] for s in data["settings"]]
+        envs, seeds = list(data["envs"]), [int(s) for s in data["seeds"]]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise CurveError(f"{str(path)!r} is not a readable sweep.json ({error})") from None
+    curves = SweepCurves(str(data.get("name", "")), settings, envs)
+    for setting in settings:
+        for env in envs:
+            folders = [Path(sweep_dir, setting, env_folder_name(env), f"s{s}") for s in seeds]
+            found = [read_run(f) for f in folders if (f / "metrics.csv").is_file()]
+            found = [run for run in found if len(run.steps)]
+            if found:
+                curves.runs[(setting, env)] = found
+    if not curves.runs:
+        raise CurveError(f"{str(sweep_dir)!r}: no run of the sweep has an evaluation yet")
+    return curves
+
+
+def window_size(n: int) -> int:
+    """The smoothing window for a run of ``n`` evaluations: ``max(1, round(0.1·n))``."""
+    return max(1, round(0.1 * n))
+
+
+def smooth(values: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Centred moving average over :func:`window_size` values, shrinking at the edges.
+
+    Entry ``i`` is the mean of ``values[i - w//2 : i - w//2 + w]`` clipped to the array, so
+    an even window reaches one further back than forward and the first and last entries
+    average fewer values.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    w = window_size(len(x))
+    lo = np.clip(np.arange(len(x)) - w // 2, 0, len(x))
+    hi = np.clip(np.arange(len(x)) - w // 2 + w, 0, len(x))
+    cumsum = np.concatenate([[0.0], np.cumsum(x)])
+    return (cumsum[hi] - cumsum[lo]) / (hi - lo)
+
+
+def t_halfwidth(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> float:
+    """Half-width of the Student-t confidence interval of the mean (0 for one value)."""
+    x = np.asarray(values, dtype=np.float64)
+    if len(x) < 2:
+        return 0.0
+    quantile = float(stats.t.ppf(0.5 + confidence / 2, df=len(x) - 1))
+    return quantile * float(np.std(x, ddof=1)) / len(x) ** 0.5
+
+
+class Band(NamedTuple):
+    """Per step ``(k,)``: the mean over seeds, its 95 % band and the number of seeds."""
+
+    steps: np.ndarray
+    mean: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    seeds: np.ndarray
+
+
+def band(runs: Sequence[RunCurve]) -> Band:
+    """Smooth each run, then take mean ± t-CI over the runs that evaluated at each step."""
+    by_step: dict[int, list[float]] = {}
+    for run in runs:
+        for step, value in zip(run.steps.tolist(), smooth(run.returns).tolist(), strict=True):
+            by_step.setdefault(step, []).append(value)
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    values = [by_step[s] for s in steps.tolist()]
+    mean = np.array([np.mean(v) for v in values])
+    width = np.array([t_halfwidth(v) for v in values])
+    return Band(steps, mean, mean - width, mean + width, np.array([len(v) for v in values]))
+
+
+def final_return(run: RunCurve) -> float:
+    """The mean of the last ``max(1, round(0.1·n))`` of a run's ``n`` eval returns."""
+    return float(np.mean(run.returns[-window_size(len(run.returns)) :]))
+
+
+def auc(run: RunCurve) -> float:
+    """Area under the (unsmoothed) eval curve over env steps divided by the step span: a
+    step-weighted mean return; a run with one evaluation gives that return."""
+    if len(run.steps) < 2:
+        return float(run.returns[0])
+    span = float(run.steps[-1] - run.steps[0])
+    heights = (run.returns[1:] + run.returns[:-1]) / 2  # np.trapezoid needs numpy >= 2
+    return float(np.sum(heights * np.diff(run.steps).astype(np.float64))) / span
+
+
+class Summary(NamedTuple):
+    """Mean and 95 % t-CI half-width over seeds of one number per run."""
+
+    n: int
+    mean: float
+    ci95: float
+
+
+def summarise(values: Sequence[float]) -> Summary:
+    """:class:`Summary` of ``values`` (one per seed)."""
+    return Summary(len(values), float(np.mean(values)), t_halfwidth(values))

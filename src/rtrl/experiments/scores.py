@@ -1,0 +1,180 @@
+"""The aggregate over envs: normalised scores, their IQM and the probability of improvement.
+
+The estimators of Agarwal et al. 2021 ("Deep RL at the edge of the statistical precipice",
+the ``rliable`` library), implemented on :func:`scipy.stats.bootstrap`: rliable 1.2.0
+needs ``arch < 8``, whose 7.x fails at import under pandas 3, so depending on it would pin
+pandas below 3 for every user (docs/report.md).
+
+- **Normalised score** of a run on an env: ``(R − R_random) / (R_ref − R_random)``, ``R`` its
+  final return, ``R_ref`` the mean final return of SAC in E (``sac-e``) on that env in the
+  same sweep, ``R_random`` the return of the untrained policy, measured: the mean eval
+  return of the env's runs at their earliest evaluation, provided it comes before training
+  starts (step < ``start_training``: the evaluation at ``start_training`` follows the first
+  update). Where either is missing, or ``R_ref ≤ R_random`` (the scale would be flipped),
+  the env is left out of the IQM, saying why.
+- **IQM**: the interquartile mean (25 % trimmed) of a setting's scores pooled over runs and
+  envs; its 95 % CI is a percentile bootstrap that resamples runs within each env
+  (stratified).
+- **Probability of improvement** P(X > Y): per env the probability that a run of X has a
+  higher final return than a run of Y (Mann–Whitney U / (n·m), ties count half), averaged
+  over envs; rank-based, so it needs no normalisation. Same stratified bootstrap.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from rtrl.experiments.curves import SweepCurves, final_return
+
+REFERENCE = "sac-e"
+RESAMPLES = 2000
+Statistic = Callable[[list[np.ndarray]], np.ndarray]
+
+
+def random_returns(curves: SweepCurves, env: str) -> tuple[float | None, str]:
+    """``R_random`` of ``env`` and how it was measured (or why it is not available)."""
+    runs = [run for s in curves.settings for run in curves.of(s, env)]
+    first = min(int(run.steps[0]) for run in runs)
+    starts = [run.start_training for run in runs]
+    if any(start is None for start in starts):
+        return None, "not available: a run's config.json has no start_training"
+    if first >= min(s for s in starts if s is not None):
+        return None, f"not available: no evaluation before training starts (first: step {first})"
+    values = [float(run.returns[0]) for run in runs if int(run.steps[0]) == first]
+    return float(np.mean(values)), f"mean of {len(values)} runs' evaluation at step {first}"
+
+
+def normalised_scores(curves: SweepCurves) -> tuple[dict[str, dict[str, np.ndarray]], dict]:
+    """setting -> env -> ``(runs,)`` normalised final returns, for the envs where both
+    ``R_random`` and ``R_ref`` exist; and per env the normalisation used (or why not)."""
+    scores: dict[str, dict[str, np.ndarray]] = {s: {} for s in curves.settings}
+    normalisation: dict[str, dict[str, Any]] = {}
+    for env in curves.envs:
+        if not any(curves.of(s, env) for s in curves.settings):
+            continue
+        r_random, how = random_returns(curves, env)
+        reference = curves.of(REFERENCE, env)
+        r_ref = float(np.mean([final_return(r) for r in reference])) if reference else None
+        entry: dict[str, Any] = {"r_random": r_random, "random": how, "r_ref": r_ref}
+        if r_ref is None:
+            entry["note"] = f"not normalised: no {REFERENCE} runs"
+        elif r_random is None:
+            entry["note"] = "not normalised: no R_random"
+        elif r_ref <= r_random:  # the scale would be flipped or infinite
+            entry["note"] = "not normalised: SAC in E is not above the untrained policy"
+        else:
+            for setting in curves.settings:
+                finals = np.array([final_return(r) for r in curves.of(setting, env)])
+                if len(finals):
+                    scores[setting][env] = (finals - r_random) / (r_ref - r_random)
+        normalisation[env] = entry
+    return scores, normalisation
+
+
+def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The interquartile mean: the mean of the middle 50 % (``trim_mean(·, 0.25)``)."""
+    return np.asarray(stats.trim_mean(values, 0.25, axis=axis))
+
+
+def stratified_ci(samples: Sequence[np.ndarray], statistic: Statistic) -> tuple[float, float]:
+    """95 % percentile-bootstrap CI of ``statistic(samples)``, each sample (a stratum: one
+    env's runs) resampled on its own; a one-run stratum stays fixed (NaNs: all are)."""
+    free = [i for i, s in enumerate(samples) if len(s) >= 2]
+    if not free:
+        return float("nan"), float("nan")
+
+    def resampled(*drawn: np.ndarray, axis: int = -1) -> np.ndarray:
+        batch = drawn[0].shape[:-1]
+        full = [np.broadcast_to(s, (*batch, len(s))) for s in samples]
+        for i, array in zip(free, drawn, strict=True):
+            full[i] = array
+        return statistic(full)
+
+    seed = {"rng" if "rng" in _BOOTSTRAP_ARGS else "random_state": np.random.default_rng(0)}
+    result = stats.bootstrap(
+        [samples[i] for i in free], resampled, n_resamples=RESAMPLES, method="percentile",
+        vectorized=True, **seed,
+    )  # fmt: skip
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+_BOOTSTRAP_ARGS = inspect.signature(stats.bootstrap).parameters  # rng: scipy >= 1.15
+
+
+def pooled_iqm(strata: list[np.ndarray]) -> np.ndarray:
+    return iqm(np.concatenate(strata, axis=-1))
+
+
+def improvement(strata: list[np.ndarray]) -> np.ndarray:
+    """P(X > Y) from ``[x_env1, y_env1, x_env2, y_env2, ...]``, averaged over envs."""
+    per_env = []
+    for x, y in zip(strata[::2], strata[1::2], strict=True):
+        greater = (x[..., :, None] > y[..., None, :]).mean(axis=(-2, -1))
+        ties = (x[..., :, None] == y[..., None, :]).mean(axis=(-2, -1))
+        per_env.append(greater + 0.5 * ties)
+    return np.mean(per_env, axis=0)
+
+
+def aggregate(curves: SweepCurves, pairs: Sequence[tuple[str, str]]) -> dict[str, Any]:
+    """IQM of each setting's normalised scores and P(better > worse) for ``pairs``."""
+    scores, normalisation = normalised_scores(curves)
+    envs = [e for e in curves.envs if all(e in scores[s] for s in curves.settings)]
+    result: dict[str, Any] = {"normalisation": normalisation, "iqm": {}, "improvement": []}
+    for setting in curves.settings:
+        strata = [scores[setting][env] for env in envs]
+        if strata:
+            low, high = stratified_ci(strata, pooled_iqm)
+            value = float(pooled_iqm(strata))
+            result["iqm"][setting] = {"iqm": value, "low": low, "high": high, "envs": envs}
+    for better, worse in pairs:
+        shared = [e for e in curves.envs if curves.of(better, e) and curves.of(worse, e)]
+        strata = [
+            np.array([final_return(r) for r in curves.of(setting, env)])
+            for env in shared
+            for setting in (better, worse)
+        ]
+        low, high = stratified_ci(strata, improvement)
+        value = float(improvement(strata))
+        result["improvement"].append(
+            {"better": better, "worse": worse, "p": value, "low": low, "high": high,
+             "envs": shared}
+        )  # fmt: skip
+    return result
+
+
+def _interval(entry: dict[str, Any], digits: int = 2) -> str:
+    low, high = entry["low"], entry["high"]
+    if low is None or np.isnan(low):
+        return "n/a (one run per env)"
+    return f"[{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def aggregate_markdown(aggregate: dict[str, Any]) -> list[str]:
+    """The aggregate's Markdown lines (none when it was not computed)."""
+    if not aggregate:
+        return []
+    lines = ["## Aggregate over envs", "", "| env | R_random | R_ref (sac-e final) | note |"]
+    lines.append("|---|---|---|---|")
+    for env, n in aggregate["normalisation"].items():
+        random = f"{n['r_random']:.1f}" if n["r_random"] is not None else n["random"]
+        ref = f"{n['r_ref']:.1f}" if n["r_ref"] is not None else "—"
+        lines.append(f"| {env} | {random} | {ref} | {n.get('note', '')} |")
+    lines += ["", "IQM of normalised final returns (stratified bootstrap 95 % CI):", ""]
+    if not aggregate["iqm"]:
+        lines.append("Not available: no env has both R_random and R_ref.")
+    for setting, entry in aggregate["iqm"].items():
+        envs = len(entry["envs"])
+        lines.append(f"- {setting}: {entry['iqm']:.2f} {_interval(entry)} over {envs} envs")
+    lines += ["", "Probability of improvement P(X > Y) on final return (95 % CI):", ""]
+    for entry in aggregate["improvement"]:
+        n = len(entry["envs"])
+        lines.append(
+            f"- P({entry['better']} > {entry['worse']}) = {entry['p']:.2f} "
+            f"{_interval(entry)} over {n} envs"
+        )
+    return [*lines, ""]

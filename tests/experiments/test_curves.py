@@ -1,0 +1,118 @@
+"""Sweep curves: reading run folders, the paper's smoothing, final return and AUC."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from rtrl.experiments.curves import (
+    CurveError,
+    RunCurve,
+    auc,
+    band,
+    final_return,
+    read_sweep,
+    smooth,
+    t_halfwidth,
+    window_size,
+)
+
+
+def write_run(folder: Path, evals: dict[int, float], start_training: int = 100) -> None:
+    """A run folder with eval rows (and train rows, which must be ignored)."""
+    folder.mkdir(parents=True)
+    lines = ["step,phase,return_mean,return_std,episodes,length_mean"]
+    for step, value in evals.items():
+        lines += [f"{step},train,999.0,0.0,1,200.0", f"{step},eval,{value},0.0,1,200.0"]
+    (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
+    (folder / "config.json").write_text(json.dumps({"train": {"start_training": start_training}}))
+
+
+def write_sweep(root: Path, settings: list[str], envs: list[str], seeds: list[int]) -> None:
+    root.mkdir(parents=True, exist_ok=True)
+    labels = [{"label": s, "agent": "sac"} for s in settings]
+    data = {"name": "synthetic", "settings": labels, "envs": envs, "seeds": seeds, "runs": {}}
+    (root / "sweep.json").write_text(json.dumps(data))
+
+
+def curve(*returns: float, steps: list[int] | None = None) -> RunCurve:
+    steps = steps or [100 * (i + 1) for i in range(len(returns))]
+    return RunCurve(np.array(steps), np.array(returns, dtype=float))
+
+
+@pytest.mark.parametrize(("n", "w"), [(1, 1), (4, 1), (5, 1), (14, 1), (15, 2), (20, 2), (50, 5)])
+def test_window_is_a_tenth_of_the_evaluations(n: int, w: int) -> None:
+    assert window_size(n) == w
+
+
+def test_smoothing_is_a_centred_window_shrinking_at_the_edges() -> None:
+    x = np.arange(30, dtype=float) ** 2  # 30 evaluations: a window of 3
+    y = smooth(x)
+    assert y[0] == pytest.approx((0 + 1) / 2)  # the edge: two values
+    assert y[1] == pytest.approx((0 + 1 + 4) / 3)
+    assert y[10] == pytest.approx((81 + 100 + 121) / 3)  # centred, not trailing
+    assert y[29] == pytest.approx((28**2 + 29**2) / 2)
+    assert smooth([3.0, -1.0]).tolist() == [3.0, -1.0]  # window 1: unchanged
+
+
+def test_even_window_reaches_one_further_back() -> None:
+    y = smooth(np.arange(20, dtype=float))  # window 2: entries i-1, i
+    assert y[0] == 0.0
+    assert y[5] == pytest.approx(4.5)
+
+
+def test_final_return_and_auc_by_hand() -> None:
+    run = curve(*range(1, 21))  # 20 evaluations 1..20 at steps 100..2000
+    assert final_return(run) == pytest.approx((19 + 20) / 2)  # the last 10 %: two
+    assert final_return(curve(-5.0, 7.0)) == 7.0  # at least one
+    # trapezoid of 0, 10, 10 over steps 0, 100, 300: (5·100 + 10·200) / 300
+    assert auc(curve(0.0, 10.0, 10.0, steps=[0, 100, 300])) == pytest.approx(2500 / 300)
+    assert auc(curve(4.0)) == 4.0
+
+
+def test_band_is_the_student_t_interval_of_the_smoothed_runs() -> None:
+    runs = [curve(1.0, 2.0), curve(3.0, 6.0), curve(2.0, 7.0)]
+    b = band(runs)
+    assert b.steps.tolist() == [100, 200]
+    assert b.mean.tolist() == pytest.approx([2.0, 5.0])
+    half = stats.t.ppf(0.975, 2) * np.std([2.0, 6.0, 7.0], ddof=1) / 3**0.5
+    assert b.high[1] - b.mean[1] == pytest.approx(half)
+    assert half == pytest.approx(t_halfwidth([2.0, 6.0, 7.0]))
+    assert 4.303 * np.std([1.0, 3.0, 2.0], ddof=1) / 3**0.5 == pytest.approx(
+        b.high[0] - b.mean[0], rel=1e-3
+    )
+    assert b.seeds.tolist() == [3, 3]
+
+
+def test_band_smooths_each_run_before_averaging() -> None:
+    up = curve(*range(30))
+    b = band([up])
+    assert b.mean.tolist() == pytest.approx(smooth(np.arange(30.0)).tolist())
+
+
+def test_read_sweep_keeps_its_order_and_skips_missing_runs(tmp_path: Path) -> None:
+    write_sweep(tmp_path, ["b", "a"], ["Pendulum-v1", "ALE/Pong-v5"], [0, 1])
+    write_run(tmp_path / "b" / "ALE-Pong-v5" / "s1", {50: -3.0, 100: -1.0}, start_training=80)
+    write_run(tmp_path / "a" / "Pendulum-v1" / "s0", {100: 2.0})
+    (tmp_path / "a" / "Pendulum-v1" / "s1").mkdir()  # started, nothing written yet
+    curves = read_sweep(tmp_path)
+    assert curves.settings == ["b", "a"]
+    assert sorted(curves.runs) == [("a", "Pendulum-v1"), ("b", "ALE/Pong-v5")]
+    (run,) = curves.of("b", "ALE/Pong-v5")
+    assert (run.seed, run.start_training) == (1, 80)
+    assert run.steps.tolist() == [50, 100]
+    assert run.returns.tolist() == [-3.0, -1.0]  # eval rows only
+    assert curves.of("a", "ALE/Pong-v5") == []
+
+
+def test_a_folder_without_runs_is_refused(tmp_path: Path) -> None:
+    write_sweep(tmp_path, ["a"], ["Pendulum-v1"], [0])
+    with pytest.raises(CurveError, match="no run of the sweep has an evaluation"):
+        read_sweep(tmp_path)
+    (tmp_path / "sweep.json").write_text("{")
+    with pytest.raises(CurveError, match=r"not a readable sweep\.json"):
+        read_sweep(tmp_path)
