@@ -77,6 +77,14 @@ def test_a_final_observation_stays_apart_from_the_next_reset(obs_space, action_s
     assert torch.equal(batch.truncated, (obs == 103).float())
 
 
+def test_float64_observations_of_an_episode_share_slots_as_stored(obs_space, action_space):
+    buffer = ReplayBuffer(obs_space, action_space, capacity=10)
+    x = np.full(3, 0.1)  # float64: 0.1 is not a float32, its stored copy is
+    for t in range(3):
+        buffer.add(x + t, np.zeros(2), 0.0, x + t + 1, False, False)
+    assert (len(buffer), buffer.slots_used) == (3, 4)
+
+
 def test_a_final_observation_equal_to_the_reset_one_is_shared(obs_space, action_space):
     buffer = ReplayBuffer(obs_space, action_space, capacity=10)
     x = np.zeros(3, np.float32)

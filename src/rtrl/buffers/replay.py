@@ -169,8 +169,8 @@ class ReplayBuffer:
         """Slots written since the buffer was created (``head``; it only grows)."""
         return int(self._counters[HEAD])
 
-    def __len__(self) -> int:
-        return self.size
+    def __len__(self) -> int:  # the number of held transitions
+        return int(self._counters[SIZE])
 
     def __repr__(self) -> str:
         layout = {k: (s.shape, str(s.dtype)) for k, s in self.layout.obs.items()}
@@ -218,9 +218,10 @@ class ReplayBuffer:
         extra_arrays = extra_arrays_of(self.layout.extras, extras)
         counters, slots = self._counters, self._slots
         head = int(counters[HEAD])
+        newest = (head - 1) % slots  # compared as stored: a float64 obs shares a slot too
         continues = head > 0 and all(
-            np.array_equal(array, self._obs[key][(head - 1) % slots])
-            for key, array in obs_arrays.items()
+            np.array_equal(array.astype(self._obs[k].dtype, copy=False), self._obs[k][newest])
+            for k, array in obs_arrays.items()
         )
         g = head - 1 if continues else head  # the slot of this transition
         counters[BEGIN] = g + 1  # readers redraw rows of the slots about to be overwritten
@@ -357,9 +358,8 @@ class ReplayBuffer:
         """Writes the held slots, counters and RNG state to one ``.npz`` file at ``path``
         (from the writer, or while the writer pauses).
 
-        Only the written slots are saved (no suffix is added to ``path``). Checkpoints of a
-        training run use :class:`~rtrl.buffers.persistence.BufferStore`, which writes only
-        what was added since the previous checkpoint.
+        No suffix is added to ``path``. Checkpoints use :class:`~rtrl.buffers.BufferStore`
+        instead, which writes only what was added since the previous checkpoint.
         """
         persistence.save_snapshot(path, self)
 
