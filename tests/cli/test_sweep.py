@@ -155,3 +155,11 @@ def test_the_status_counts_runs_and_reads_their_progress_from_the_folders(tmp_pa
         assert line.endswith("ETA ?")  # no rate measured yet
     finally:
         status.close()
+
+
+def test_an_unusable_sweep_folder_is_a_one_line_error(tmp_path: Path) -> None:
+    (tmp_path / "afile").write_text("")
+    result = run_rtrl("sweep", "tiny", "--out", str(tmp_path / "afile" / "x"))
+    assert result.returncode == 2
+    assert "cannot use" in result.stderr
+    assert result.stderr.count("\n") == 1

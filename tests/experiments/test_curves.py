@@ -15,6 +15,7 @@ from rtrl.experiments.curves import (
     auc,
     band,
     final_return,
+    read_run,
     read_sweep,
     smooth,
     t_halfwidth,
@@ -23,8 +24,9 @@ from rtrl.experiments.curves import (
 
 
 def write_run(folder: Path, evals: dict[int, float], start_training: int = 100) -> None:
-    """A run folder with eval rows (and train rows, which must be ignored)."""
+    """A finished run folder with eval rows (and train rows, which must be ignored)."""
     folder.mkdir(parents=True)
+    (folder / "finished.json").write_text(json.dumps({"steps": max(evals, default=0)}))
     lines = ["step,phase,return_mean,return_std,episodes,length_mean"]
     for step, value in evals.items():
         lines += [f"{step},train,999.0,0.0,1,200.0", f"{step},eval,{value},0.0,1,200.0"]
@@ -116,3 +118,10 @@ def test_a_folder_without_runs_is_refused(tmp_path: Path) -> None:
     (tmp_path / "sweep.json").write_text("{")
     with pytest.raises(CurveError, match=r"not a readable sweep\.json"):
         read_sweep(tmp_path)
+
+
+def test_a_row_still_being_written_is_left_out(tmp_path: Path) -> None:
+    write_run(tmp_path / "s0", {100: -5.0, 200: -3.0})
+    metrics = tmp_path / "s0" / "metrics.csv"
+    metrics.write_text(metrics.read_text() + "300,eval,-1")  # no newline yet
+    assert read_run(tmp_path / "s0").steps.tolist() == [100, 200]

@@ -155,3 +155,25 @@ def test_report_errors_are_one_line(tmp_path: Path) -> None:
     result = run_rtrl("report", str(tmp_path))
     assert "no run of the sweep has an evaluation" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_welch_without_variance_is_never_significant() -> None:
+    test = welch("Hopper-v5", [-150.0] * 3, [-160.0] * 3)
+    assert test.difference == 10.0
+    assert not test.significant
+    assert verdict(CLAIM["b"], [test], 1) == "inconclusive at 3 seeds (1 of 1 envs)"
+
+
+def test_the_report_judges_finished_runs_only(tmp_path: Path) -> None:
+    envs = ["Hopper-v5"]
+    means = {("rtac", "Hopper-v5"): 100.0, ("sac-rtmdp", "Hopper-v5"): 0.0}
+    root = synthetic(tmp_path / "sweep", envs, means)
+    for folder in (root / "sac-rtmdp" / "Hopper-v5").iterdir():
+        (folder / "finished.json").unlink()  # still training
+    curves = read_sweep(root, finished_only=True)
+    assert curves.unfinished == 4
+    assert list(curves.runs) == [("rtac", "Hopper-v5")]
+    result = run_rtrl("report", str(root), "--out", str(tmp_path / "report"))
+    assert result.returncode == 0, result.stderr
+    assert "4 runs that have not reached their steps yet are left out" in result.stderr
+    assert "(b)" not in result.stdout  # the claim needs both settings: not covered now

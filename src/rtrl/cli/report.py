@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -41,9 +42,16 @@ def run(args: argparse.Namespace) -> int:
     if not is_sweep_dir(args.sweep_dir):
         raise UserError(f"{str(args.sweep_dir)!r} is not a sweep folder (no sweep.json in it)")
     try:
-        report = build_report(read_sweep(args.sweep_dir))
+        curves = read_sweep(args.sweep_dir, finished_only=True)
+        report = build_report(curves)
     except CurveError as error:
-        raise UserError(str(error)) from None
+        raise UserError(f"{error} (the report judges finished runs only)") from None
+    if curves.unfinished:
+        print(
+            f"rtrl report: {curves.unfinished} runs that have not reached their steps yet "
+            "are left out",
+            file=sys.stderr,
+        )
     out = args.out or args.sweep_dir
     text = markdown(report)
     try:

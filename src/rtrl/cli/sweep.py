@@ -92,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
         check_or_write_sweep_json(sweep, args.out)
     except SweepError as error:
         raise UserError(str(error)) from None
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise UserError(f"cannot use {str(args.out)!r} as the sweep folder: {reason}") from None
     display = _display(runs, workers, threads, args.backend)
     try:
         if args.backend == "ray":
@@ -114,9 +117,9 @@ def _sizing(args: argparse.Namespace, runs: list[Any]) -> tuple[int, int]:
 
     if args.backend == "ray":
         return len(runs), args.threads or 1
-    if args.workers:  # the user's count; threads share the cores unless given
-        cores = backends.usable_cores()
-        return args.workers, args.threads or max(1, cores // args.workers)
+    if args.workers or args.dry_run:  # the user's count (or the cores): no env is built
+        workers = args.workers or min(len(runs), backends.usable_cores()) or 1
+        return workers, args.threads or max(1, backends.usable_cores() // workers)
     workers, threads = backends.default_workers(runs)
     return workers, args.threads or threads
 

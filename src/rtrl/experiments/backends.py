@@ -206,11 +206,15 @@ _BUFFER_BYTES: dict[tuple[str, int], int] = {}
 
 def run_memory_bytes(run: RunLike) -> int:
     """The memory a run needs: its full replay buffer (cached per env and capacity; the
-    first call builds the env once) plus :data:`RUN_OVERHEAD_BYTES`."""
+    first call builds the env once) plus :data:`RUN_OVERHEAD_BYTES`. An env that cannot be
+    built here counts the overhead only: its run then fails on its own, stopping no other."""
     spec = run.spec
     key = (json.dumps(dataclasses.asdict(spec.env), sort_keys=True), spec.train.buffer_capacity)
     if key not in _BUFFER_BYTES:
-        _BUFFER_BYTES[key] = buffer_bytes(spec)
+        try:
+            _BUFFER_BYTES[key] = buffer_bytes(spec)
+        except Exception:  # any env error is the run's own, reported when it runs
+            _BUFFER_BYTES[key] = 0
     return _BUFFER_BYTES[key] + RUN_OVERHEAD_BYTES
 
 
@@ -301,9 +305,9 @@ def run_local(
         try:
             while running or (pending and not stop.count):
                 while pending and len(running) < workers and not stop.count:
-                    index, asked = pending.popleft(), stop.count
+                    index = pending.popleft()  # no signal so far (the loop's condition)
                     child = running[index] = _spawn(context, runs[index], threads)
-                    if stop.count != asked:  # a signal came while it was being started
+                    if stop.count:  # a signal came while it was being started
                         with contextlib.suppress(ProcessLookupError):
                             os.kill(child.process.pid, signal.SIGINT)
                 wait(
@@ -334,6 +338,22 @@ def _spawn(context: Any, run: RunLike, threads: int) -> _Child:
 
 def _poll(child: _Child, run: RunLike, stopping: bool, emit: EventHandler) -> bool:
     """Read the child's messages; True once it has exited (its outcome then set)."""
+    _drain(child, emit)
+    if child.process.is_alive():
+        return False
+    child.process.join()
+    _drain(child, emit)  # what it sent between the drain above and its exit
+    child.conn.close()
+    if child.outcome is None:  # it died without reporting: killed, or crashed in C code
+        code = child.process.exitcode or 0
+        why = f"killed by {_signal_name(-code)}" if code < 0 else f"exited with {code}"
+        status: Status = "interrupted" if stopping else "failed"
+        child.outcome = RunOutcome(run.key, status, _resume_step(run.folder), f"its process {why}")
+        emit(RunEvent("finished", run.key, status, child.outcome.step, child.outcome))
+    return True
+
+
+def _drain(child: _Child, emit: EventHandler) -> None:
     with contextlib.suppress(EOFError, OSError):
         while child.conn.poll():
             message = child.conn.recv()
@@ -342,17 +362,13 @@ def _poll(child: _Child, run: RunLike, stopping: bool, emit: EventHandler) -> bo
                 emit(RunEvent("finished", message.key, message.status, message.step, message))
             else:
                 emit(message)
-    if child.process.is_alive():
-        return False
-    child.process.join()
-    child.conn.close()
-    if child.outcome is None:  # it died without reporting: killed, or crashed in C code
-        code = child.process.exitcode
-        why = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with {code}"
-        status: Status = "interrupted" if stopping else "failed"
-        child.outcome = RunOutcome(run.key, status, _resume_step(run.folder), f"its process {why}")
-        emit(RunEvent("finished", run.key, status, child.outcome.step, child.outcome))
-    return True
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:  # a real-time signal has no name
+        return f"signal {number}"
 
 
 def _child_main(run: _Run, threads: int, conn: Connection, parent: int) -> None:

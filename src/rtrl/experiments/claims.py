@@ -97,6 +97,8 @@ def welch(env: str, better: Sequence[float], worse: Sequence[float]) -> WelchTes
             side: float(stats.ttest_ind(better, worse, equal_var=False, alternative=side).pvalue)
             for side in ("greater", "less")
         }
+    if np.var(better) == 0 and np.var(worse) == 0:  # no variance: undefined, never significant
+        p = {"greater": math.nan, "less": math.nan}
     difference = float(np.mean(better) - np.mean(worse))
     return WelchTest(env, len(better), len(worse), difference, p["greater"], p["less"])
 

@@ -16,6 +16,8 @@ report show (docs/report.md):
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,7 +28,6 @@ import numpy as np
 from scipy import stats
 
 from rtrl.experiments.sweep import env_folder_name
-from rtrl.training.metrics import read_metrics
 
 
 class CurveError(ValueError):
@@ -57,6 +58,8 @@ class SweepCurves:
     settings: list[str]
     envs: list[str]
     runs: dict[tuple[str, str], list[RunCurve]] = field(default_factory=dict)
+    unfinished: int = 0
+    """Runs left out because they had not reached their steps yet (``finished_only``)."""
 
     def of(self, setting: str, env: str) -> list[RunCurve]:
         """The runs of ``setting`` on ``env`` (empty if none)."""
@@ -69,8 +72,11 @@ def is_sweep_dir(path: str | Path) -> bool:
 
 
 def read_run(run_dir: Path) -> RunCurve:
-    """The eval rows of ``run_dir/metrics.csv`` (no rows: empty arrays)."""
-    rows = [r for r in read_metrics(run_dir / "metrics.csv") if r["phase"] == "eval"]
+    """The eval rows of ``run_dir/metrics.csv`` (no rows: empty arrays); a last line
+    without its newline is a row still being written and is left out."""
+    text = (run_dir / "metrics.csv").read_text()
+    text = text[: text.rfind("\n") + 1]
+    rows = [r for r in csv.DictReader(io.StringIO(text)) if r["phase"] == "eval"]
     rows = [r for r in rows if r["return_mean"]]
     by_step = {int(r["step"]): float(r["return_mean"]) for r in rows}  # a resumed duplicate
     steps = np.array(sorted(by_step), dtype=np.int64)
@@ -87,8 +93,11 @@ def _start_training(run_dir: Path) -> int | None:
         return None
 
 
-def read_sweep(sweep_dir: str | Path) -> SweepCurves:
-    """The curves of every run folder of ``sweep_dir`` listed in its sweep.json.
+def read_sweep(sweep_dir: str | Path, finished_only: bool = False) -> SweepCurves:
+    """The curves of every run folder of ``sweep_dir`` listed in its sweep.json; with
+    ``finished_only``, of the runs that reached their steps (``finished.json``), so that
+    statistics never compare runs trained for different lengths (the others are counted
+    in ``SweepCurves.unfinished``).
 
     Raises:
         CurveError: no or unreadable sweep.json, or no run with an evaluation yet.
@@ -104,7 +113,12 @@ def read_sweep(sweep_dir: str | Path) -> SweepCurves:
     for setting in settings:
         for env in envs:
             folders = [Path(sweep_dir, setting, env_folder_name(env), f"s{s}") for s in seeds]
-            found = [read_run(f) for f in folders if (f / "metrics.csv").is_file()]
+            started = [f for f in folders if (f / "metrics.csv").is_file()]
+            if finished_only:
+                done = [f for f in started if (f / "finished.json").is_file()]
+                curves.unfinished += len(started) - len(done)
+                started = done
+            found = [read_run(f) for f in started]
             found = [run for run in found if len(run.steps)]
             if found:
                 curves.runs[(setting, env)] = found
