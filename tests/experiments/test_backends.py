@@ -6,6 +6,7 @@ interrupted-and-resumed sweeps are compared with it, metric by metric (all but `
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -283,3 +284,46 @@ def test_a_ray_sweep_stopped_by_sigint_resumes_to_the_uninterrupted_metrics(
     pytest.importorskip("ray")
     stopped = interrupted_sweep(tmp_path, "ray")
     check_resumes_to_the_reference(tmp_path, stopped, reference, workers=1, threads=2)
+
+
+HANG_SCRIPT = """
+import json, sys
+from pathlib import Path
+from rtrl.experiments import backends
+from tests.experiments.test_backends import tiny_runs
+runs = tiny_runs(Path(sys.argv[1]), ("sac",), (0,), env="tests.experiments.failing_env:Hanging-v0")
+outcomes = backends.run_local(runs, workers=1, threads=1)
+print(json.dumps([[o.key, o.status, o.error] for o in outcomes]))
+"""
+
+
+def test_a_third_signal_kills_a_run_deaf_to_the_first_two(tmp_path: Path) -> None:
+    hang = tmp_path / "hanging"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RTRL_TEST_HANG_FILE": str(hang)}
+    process = subprocess.Popen(
+        [sys.executable, "-c", HANG_SCRIPT, str(tmp_path / "sweep")],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not hang.exists():  # the run is in its step, SIGINT and SIGTERM blocked
+            assert process.poll() is None, process.communicate()
+            assert time.monotonic() < deadline, "the run never reached its hanging step"
+            time.sleep(0.05)
+        for _ in range(3):
+            process.send_signal(signal.SIGINT)
+            time.sleep(0.5)
+        out, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        if hang.exists():  # never leave the deaf run behind, whatever happened
+            with contextlib.suppress(ProcessLookupError, ValueError):
+                os.kill(int(hang.read_text()), signal.SIGKILL)
+    [[key, status, error]] = json.loads(out.strip().splitlines()[-1])
+    assert (key, status) == ("sac/Hanging-v0/s0", "interrupted"), err
+    assert error == "its process killed by SIGKILL"

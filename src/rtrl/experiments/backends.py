@@ -10,7 +10,8 @@ running the same runs again continues them.
 Stopping: the first SIGINT/SIGTERM of the caller asks every running run to stop; each
 checkpoints at the step where it stopped and reports ``interrupted``; runs not started are
 reported ``pending``; a second signal stops the runs at once, each resuming from its last
-checkpoint. Events (:class:`RunEvent`) tell a status display when a run starts and ends.
+checkpoint; a third kills the runs that still have not stopped (a run hung in C code).
+Events (:class:`RunEvent`) tell a status display when a run starts and ends.
 """
 
 from __future__ import annotations
@@ -242,14 +243,15 @@ def default_workers(
 
 
 class _StopRequests:
-    """Counts SIGINT/SIGTERM while installed (in the main thread; elsewhere, none arrive)."""
+    """Counts SIGINT/SIGTERM while installed (in the main thread; elsewhere, none arrive)
+    and forwards each; the third and later as SIGKILL, for a run deaf to the first two."""
 
     def __init__(self, forward: Callable[[int], None] = lambda signum: None) -> None:
         self.count, self._forward = 0, forward
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.count += 1
-        self._forward(signum)
+        self._forward(signal.SIGKILL if self.count >= 3 else signum)
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[_StopRequests]:
