@@ -1,12 +1,15 @@
-"""Shared test environments: an action-echoing env and an enumerable finite MDP.
+"""Shared test environments: an action-echoing env and an enumerable finite MDP; and the
+real ``tiny`` sweep.
 
-Use them through the factory fixtures ``make_echo_env``, ``make_finite_mdp``,
-``make_sample_env`` (each returns the class, so tests construct what they need).
+Use the envs through the factory fixtures ``make_echo_env``, ``make_finite_mdp``,
+``make_sample_env`` (each returns the class, so tests construct what they need); the sweep
+through ``tiny_sweep`` (built once per test session).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -167,3 +170,18 @@ def forced_outcome() -> type[ForcedOutcome]:
 def make_sample_env() -> type[SampleEnv]:
     """Factory for :class:`SampleEnv`."""
     return SampleEnv
+
+
+@pytest.fixture(scope="session")
+def tiny_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder of the real ``tiny`` sweep (4 runs of Pendulum-v1, ~15-30 s), run once per
+    session with the local backend, for the tests of ``rtrl plot`` and ``rtrl report``."""
+    from rtrl.experiments import check_or_write_sweep_json, load_sweep
+    from rtrl.experiments.backends import run_local
+
+    out = tmp_path_factory.mktemp("tiny-sweep")
+    sweep = load_sweep("tiny")
+    check_or_write_sweep_json(sweep, out)
+    outcomes = run_local(sweep.runs(out), workers=2, threads=1)
+    assert {o.status for o in outcomes} == {"finished"}, outcomes
+    return out

@@ -6,24 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from rtrl.experiments import check_or_write_sweep_json, load_sweep
-from rtrl.experiments.backends import run_local
 from tests.cli_runner import run_rtrl
 from tests.experiments.test_curves import write_run, write_sweep
-
-
-@pytest.fixture(scope="module")
-def tiny_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The real ``tiny`` sweep (4 runs, ~15-30 s), shared with tests/experiments/test_report.py
-    through pytest's base temp folder: finished runs are skipped the second time."""
-    out = tmp_path_factory.getbasetemp() / "tiny-sweep"
-    sweep = load_sweep("tiny")
-    check_or_write_sweep_json(sweep, out)
-    runs = sweep.runs(out)
-    if not all((run.folder / "finished.json").exists() for run in runs):
-        outcomes = run_local(runs, workers=2, threads=1)
-        assert {o.status for o in outcomes} <= {"finished", "already finished"}, outcomes
-    return out
 
 
 def test_plot_of_a_real_sweep(tiny_sweep: Path, tmp_path: Path) -> None:

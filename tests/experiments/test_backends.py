@@ -141,18 +141,23 @@ sys.exit(130 if any(o.status in ("interrupted", "pending") for o in outcomes) el
 """
 
 
-def interrupted_sweep(root: Path, backend: str) -> list[list[Any]]:
-    """Run the tiny sweep in a subprocess, SIGINT it once a run has a checkpoint, and
-    return its outcomes (key, status, step)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    process = subprocess.Popen(
-        [sys.executable, "-c", SWEEP_SCRIPT, str(root), backend],
+def start_script(script: str, *args: str, **env: str) -> subprocess.Popen[str]:
+    """``python -c script args`` from the repository root (``tests`` importable), with
+    ``env`` added to this process's environment; stdout and stderr piped."""
+    return subprocess.Popen(
+        [sys.executable, "-c", script, *args],
         cwd=ROOT,
-        env=env,
+        env={**os.environ, "PYTHONPATH": str(ROOT), **env},
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
+
+
+def interrupted_sweep(root: Path, backend: str) -> list[list[Any]]:
+    """Run the tiny sweep in a subprocess, SIGINT it once a run has a checkpoint, and
+    return its outcomes (key, status, step)."""
+    process = start_script(SWEEP_SCRIPT, str(root), backend)
     try:
         deadline = time.monotonic() + 120
         while not any(root.glob("*/*/*/checkpoint/step-*/state.pt")):
@@ -299,15 +304,7 @@ print(json.dumps([[o.key, o.status, o.error] for o in outcomes]))
 
 def test_a_third_signal_kills_a_run_deaf_to_the_first_two(tmp_path: Path) -> None:
     hang = tmp_path / "hanging"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RTRL_TEST_HANG_FILE": str(hang)}
-    process = subprocess.Popen(
-        [sys.executable, "-c", HANG_SCRIPT, str(tmp_path / "sweep")],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    process = start_script(HANG_SCRIPT, str(tmp_path / "sweep"), RTRL_TEST_HANG_FILE=str(hang))
     try:
         deadline = time.monotonic() + 120
         while not hang.exists():  # the run is in its step, SIGINT and SIGTERM blocked

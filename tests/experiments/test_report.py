@@ -8,8 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from rtrl.experiments import check_or_write_sweep_json, load_sweep
-from rtrl.experiments.backends import run_local
 from rtrl.experiments.claims import CLAIMS, WelchTest, verdict, welch
 from rtrl.experiments.curves import read_sweep
 from rtrl.experiments.report import build_report
@@ -115,19 +113,6 @@ def test_supported_needs_significance_on_half_the_envs() -> None:
     p["Ant-v5"] = 0.04
     assert verdict(claim, _tests(p), 6) == "supported (3 of 6 envs)"
     assert verdict(claim, [], 6) == "not covered (0 of 6 envs)"
-
-
-@pytest.fixture(scope="module")
-def tiny_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The real ``tiny`` sweep, shared with tests/cli/test_plot_sweep.py (see there)."""
-    out = tmp_path_factory.getbasetemp() / "tiny-sweep"
-    sweep = load_sweep("tiny")
-    check_or_write_sweep_json(sweep, out)
-    runs = sweep.runs(out)
-    if not all((run.folder / "finished.json").exists() for run in runs):
-        outcomes = run_local(runs, workers=2, threads=1)
-        assert {o.status for o in outcomes} <= {"finished", "already finished"}, outcomes
-    return out
 
 
 def test_report_of_a_real_sweep(tiny_sweep: Path, tmp_path: Path) -> None:

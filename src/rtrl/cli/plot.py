@@ -67,15 +67,19 @@ def run_groups(args: argparse.Namespace) -> int:
         curves = load_groups(args.groups)
     except ValueError as error:
         raise UserError(str(error)) from None
-    table = markdown_table(curves)
-    print(table, end="")
-    if args.markdown:
-        with _writing(args.markdown, "--markdown"):
-            args.markdown.write_text(table)
+    _table(args, markdown_table(curves))
     if args.plot:
         with _writing(args.plot, "--out"):
             plot_curves(curves, args.plot, args.title, args.band)
     return 0
+
+
+def _table(args: argparse.Namespace, table: str) -> None:
+    """Print the Markdown table; with ``--markdown``, write it there too."""
+    print(table, end="")
+    if args.markdown:
+        with _writing(args.markdown, "--markdown"):
+            args.markdown.write_text(table)
 
 
 def run_sweep(args: argparse.Namespace, sweep_dir: Path) -> int:
@@ -100,11 +104,7 @@ def run_sweep(args: argparse.Namespace, sweep_dir: Path) -> int:
             wanted = ", ".join(s.label for s in figure_settings)
             raise UserError(f"{args.figure} plots {wanted}: none has runs in {str(sweep_dir)!r}")
         title = args.title or f"{args.figure}: {figure_title}"
-    table = final_table(curves, settings)
-    print(table, end="")
-    if args.markdown:
-        with _writing(args.markdown, "--markdown"):
-            args.markdown.write_text(table)
+    _table(args, final_table(curves, settings))
     if args.plot:
         with _writing(args.plot, "--out"):
             for path in plot_sweep(curves, settings, args.plot, title):
