@@ -17,7 +17,7 @@ from rtrl.cli.parser import Parser
 
 
 def build_parser() -> Parser:
-    from rtrl.cli import bench, evaluate, export, plot, report, sweep, train
+    from rtrl.cli import bench, evaluate, export, plot, report, run, sweep, train
 
     parser = Parser(
         prog="rtrl",
@@ -27,6 +27,7 @@ def build_parser() -> Parser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     train.add_parser(commands)
     evaluate.add_parser(commands)
+    run.add_parser(commands)
     export.add_parser(commands)
     sweep.add_parser(commands)
     bench.add_parser(commands)

@@ -1,0 +1,165 @@
+"""``rtrl run RUN_DIR --dt S [--clock wall|virtual] [--late repeat|safe|wait] [--episodes N]``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from rtrl.cli.errors import UserError
+from rtrl.cli.parser import RawDescriptionHelpFormatter
+
+DESCRIPTION = """\
+Run the deterministic policy of RUN_DIR's latest checkpoint against a clock
+(docs/realtime.md). At each boundary, every --dt seconds, the loop sends the action chosen
+during the previous step, reads the world and starts computing the next action while the
+world moves. An action not ready at its boundary is late: --late repeat sends the last
+action again, safe sends --safe-action, wait stretches the step (a stepped world only).
+
+--clock wall: the policy computes in a thread and the env is a simulator ticking every
+--dt on its own (--world moving, the default there). --clock virtual: instant and
+deterministic, the policy's compute time is --compute-ms, the env is stepped by the loop
+(--world stepped). Per-step timing goes to RUN_DIR/realtime/<n>/steps.csv and summary.json.
+A policy trained in the turn-based setting (--no-real-time) runs with a warning: it ignores
+the action that is being applied, so it acts one step late."""
+
+
+def add_parser(commands: Any) -> None:
+    parser = commands.add_parser(
+        "run",
+        help="run a trained agent in real time against a clock",
+        description=DESCRIPTION,
+        formatter_class=RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a folder of rtrl train")
+    parser.add_argument("--dt", type=float, required=True, metavar="S", help="seconds per step")
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "virtual"),
+        default="wall",
+        help="wall (real time) or virtual (modelled) [default: wall]",
+    )
+    parser.add_argument(
+        "--world",
+        choices=("moving", "stepped"),
+        default=None,
+        help="moving (ticks on its own) or stepped [default: moving on the "
+        "wall clock, stepped on the virtual one]",
+    )
+    parser.add_argument(
+        "--late",
+        choices=("repeat", "safe", "wait"),
+        default="repeat",
+        help="what a late step sends [default: repeat]",
+    )
+    parser.add_argument(
+        "--safe-action",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="A",
+        help="the safe action (the agent's [-1, 1] scale), sent by --late safe "
+        "and on every exit by error or Ctrl-C",
+    )
+    parser.add_argument(
+        "--compute-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="modelled compute time per action, --clock virtual [default: 0]",
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=1, metavar="N", help="episodes to run [default: 1]"
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="episode i resets with seed N + i [default: 0]",
+    )
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.set_defaults(run=run)
+
+
+def check(args: argparse.Namespace) -> None:
+    """One-line errors for bad values."""
+    if not (math.isfinite(args.dt) and args.dt > 0):
+        raise UserError(f"--dt must be a number of seconds > 0, got {args.dt}")
+    if args.episodes <= 0:
+        raise UserError(f"--episodes must be a positive integer, got {args.episodes}")
+    if not (math.isfinite(args.compute_ms) and args.compute_ms >= 0):
+        raise UserError(f"--compute-ms must be >= 0, got {args.compute_ms}")
+    if args.compute_ms and args.clock == "wall":
+        raise UserError("--compute-ms models compute time on --clock virtual only")
+    world = args.world or ("moving" if args.clock == "wall" else "stepped")
+    if args.late == "wait" and world == "moving":
+        raise UserError("--late wait needs --world stepped: a moving world does not wait")
+    if args.late == "safe" and args.safe_action is None:
+        raise UserError("--late safe needs --safe-action")
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from rtrl.envs import make_env
+    from rtrl.realtime.loop import LoopConfig
+    from rtrl.realtime.session import build_loop, next_folder, run_episodes
+    from rtrl.realtime.telemetry import Telemetry, format_summary
+    from rtrl.training.evaluate_run import load_run_agent
+
+    check(args)
+    spec, agent, step = load_run_agent(args.run_dir)
+    env = make_env(dataclasses.replace(spec.env, real_time=False))
+    state_dim = int(np.prod(env.observation_space.shape or (1,)))
+    if spec.env.real_time:
+
+        def policy(x: Any) -> Any:
+            return agent.act(x, deterministic=True)
+    else:
+        print(
+            f"warning: {args.run_dir} was trained in the turn-based setting (E): its policy "
+            "ignores the action being applied, so it acts one step late",
+            file=sys.stderr,
+        )
+
+        def policy(x: Any) -> Any:
+            return agent.act(x[:state_dim], deterministic=True)
+
+    safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)
+    if safe is not None and safe.shape != env.action_space.shape:
+        raise UserError(f"--safe-action needs {env.action_space.shape} values, got {safe.size}")
+    config = LoopConfig(dt=args.dt, late=args.late, safe_action=safe)
+    loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)
+    folder = next_folder(args.run_dir)
+    telemetry = Telemetry(folder)
+    seeds = [args.seed + i for i in range(args.episodes)]
+    results = run_episodes(loop, args.episodes, seeds, telemetry)
+    summary = telemetry.summary()
+    returns = [e.ret for e in results]
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "agent": spec.agent,
+                    "env": spec.env.id,
+                    "step": step,
+                    "returns": returns,
+                    "folder": str(folder),
+                    "timing": summary,
+                }
+            )
+        )
+        return 0
+    print(
+        f"{spec.agent} on {spec.env.id} at step {step}, {args.clock} clock, dt {args.dt} s, "
+        f"late rule {args.late}: return {np.mean(returns):.1f} ± {np.std(returns):.1f} over "
+        f"{len(returns)} episode{'s' * (len(returns) > 1)}"
+    )
+    print(format_summary(summary))
+    print(f"per-step timing: {folder}/steps.csv")
+    return 0

@@ -1,0 +1,233 @@
+"""The real-time loop (Ramstedt & Pal 2019, Def. 3 and Fig. 2), on either clock.
+
+At boundary ``k + 1`` (time ``T_k + dt``) the loop sends the action chosen during step
+``k``, reads the world and offers the new observation to the actor, which computes the
+next action while the world moves (docs/realtime.md, "One step"):
+
+1. wait until the boundary; collect the decision computed from ``x_k``;
+2. if there is none by then, the step is **late** and the late rule picks the action:
+   ``repeat`` the action applied during step ``k`` (default), send ``safe_action``, or
+   ``wait`` for the decision (stepped worlds only: the step stretches, and the next
+   boundary is ``dt`` after the stretched one);
+3. send it (clipped into the action space, as ``RealTimeMDP`` does), read the world, build
+   ``x_{k+1} = (s_{k+1}, a_{k+1})`` with the action actually applied, offer it.
+
+Each step yields a :class:`Step`: the transition ``(x_k, a_{k+1}, r_k, x_{k+1})`` with
+``a_{k+1}`` the applied action and ``on_time`` whether it is the actor's decision from
+``x_k`` (RTAC's target needs that: docs/realtime.md, "Late rows"), and its timing. With a
+:class:`~rtrl.realtime.world.SteppedWorld`, a virtual clock and a policy faster than ``dt``,
+the transitions are those of stepping ``RealTimeMDP(env)`` with the same policy (Theorem 1;
+tested).
+
+On any exception (the world, the policy, Ctrl-C) the loop sends ``safe_action`` when one
+is configured, then lets the exception propagate.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from gymnasium import spaces
+
+from rtrl.realtime.actor import Decision, ThreadActor, VirtualActor
+from rtrl.realtime.clock import Clock
+from rtrl.realtime.world import World
+from rtrl.wrappers.spaces import (
+    check_action_space,
+    chosen_action,
+    default_initial_action,
+    dict_form,
+    flatten,
+    validate_initial_action,
+)
+
+LateRule = Literal["repeat", "safe", "wait"]
+LATE_RULES: tuple[LateRule, ...] = ("repeat", "safe", "wait")
+
+
+@dataclass(frozen=True)
+class Timing:
+    """When a step happened and how late (seconds of the loop's clock)."""
+
+    boundary: float
+    """Scheduled time of the boundary that ended the step (stretched for ``wait``)."""
+    boundary_error: float
+    """When the world received the action minus ``boundary``."""
+    obs_age: float
+    """Read time minus the time the observation was produced."""
+    compute_s: float
+    """Compute time of the applied decision (NaN when a late rule chose the action)."""
+    lateness: float
+    """0 on time; for ``wait`` the stretch; NaN when the decision was not waited for."""
+    version: int
+    """Weight snapshot of the applied decision (-1 when a late rule chose the action)."""
+    ticks: int
+    """Env steps the reward sums (1 in a stepped world)."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """One transition of the loop and its timing."""
+
+    index: int
+    obs: Any
+    action: Any
+    """The action applied during the next step (``a_{k+1}``), late or not."""
+    reward: float
+    next_obs: Any
+    terminated: bool
+    truncated: bool
+    on_time: bool
+    timing: Timing
+    info: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How the loop keeps time and handles late actions."""
+
+    dt: float
+    """Seconds per step (> 0)."""
+    late: LateRule = "repeat"
+    safe_action: Any = None
+    """Sent by ``late = "safe"`` and on every exit by exception (None: nothing is sent)."""
+    initial_action: Any = None
+    """Applied during the first step (default: the action space's centre, as RTMDP)."""
+    observation: Literal["flat", "dict"] = "flat"
+    """The form of ``x = (s, a)``, as ``RealTimeMDP(observation=...)``."""
+
+    def check(self, world: World) -> None:
+        """Raise ValueError naming the first bad field for this world."""
+        if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a finite number of seconds > 0, got {self.dt!r}")
+        if self.late not in LATE_RULES:
+            raise ValueError(f"late must be one of {', '.join(LATE_RULES)}, got {self.late!r}")
+        if self.late == "wait" and not world.can_wait:
+            raise ValueError(
+                f"late='wait' needs a world that waits, and {type(world).__name__} moves on "
+                "its own: use late='repeat' or late='safe'"
+            )
+        if self.late == "safe" and self.safe_action is None:
+            raise ValueError("late='safe' needs a safe_action")
+        if self.observation not in ("flat", "dict"):
+            raise ValueError(f"observation must be 'flat' or 'dict', got {self.observation!r}")
+
+
+class Augment:
+    """``x = (s, a)`` in RealTimeMDP's flat or dict form, from a state space and an action space."""
+
+    def __init__(self, state_space: spaces.Space[Any], action_space: Any, form: str):
+        self.state_space, self.action_space, self.form = state_space, action_space, form
+
+    def __call__(self, state: Any, action: Any) -> Any:
+        if self.form == "dict":
+            return dict_form(self.state_space, state, "action", action)
+        return np.concatenate(
+            [flatten(self.state_space, state), flatten(self.action_space, action)]
+        )
+
+
+class RealTimeLoop:
+    """Runs episodes of ``world`` with ``actor`` against ``clock``."""
+
+    def __init__(
+        self, world: World, actor: VirtualActor | ThreadActor, clock: Clock, config: LoopConfig
+    ) -> None:
+        config.check(world)
+        self.world, self.actor, self.clock, self.config = world, actor, clock, config
+        self.action_space = check_action_space(world.action_space)
+        self.initial_action = self.default_initial_action(self.action_space, config)
+        self.safe_action = (
+            None
+            if config.safe_action is None
+            else chosen_action(self.action_space, config.safe_action)
+        )
+        self.augment = Augment(world.observation_space, self.action_space, config.observation)
+        self.late_steps = 0
+        self.steps = 0
+
+    @staticmethod
+    def default_initial_action(space: Any, config: LoopConfig) -> Any:
+        """``config.initial_action`` checked, or RealTimeMDP's default (the space's centre)."""
+        space = check_action_space(space)
+        c = config.initial_action
+        return default_initial_action(space) if c is None else validate_initial_action(space, c)
+
+    def _late_action(self, index: int, applied: Any) -> tuple[Any, Decision | None]:
+        if self.config.late == "wait":
+            return None, self.actor.wait_for(index)
+        if self.config.late == "safe":
+            return self.safe_action, None
+        return applied, None
+
+    def episode(self, seed: int | None = None) -> Iterator[Step]:
+        """Yield the steps of one episode (the world's reset blocks first)."""
+        try:
+            yield from self._episode(seed)
+        except BaseException:
+            if self.safe_action is not None:
+                with contextlib.suppress(Exception):  # the world itself may have failed
+                    self.world.send(self.safe_action)
+            raise
+
+    def _episode(self, seed: int | None) -> Iterator[Step]:
+        dt = self.config.dt
+        self.actor.reset()
+        reading = self.world.reset(seed)
+        applied = self.initial_action
+        self.world.send(applied)
+        boundary = self.world.received_at
+        x = self.augment(reading.obs, applied)
+        self.actor.offer(x, 0, self.clock.now())
+        index = 0
+        while True:
+            due = boundary + dt
+            self.clock.wait_until(due)
+            decision = self.actor.collect(index, due)
+            on_time, lateness, boundary = decision is not None, 0.0, due
+            if decision is None:
+                self.late_steps += 1
+                action, decision = self._late_action(index, applied)
+                lateness = math.nan
+                if decision is not None:  # waited: the step stretched
+                    boundary = self.clock.wait_until(max(due, decision.finished))
+                    lateness = boundary - due
+            if decision is not None:
+                action = decision.action
+            action = chosen_action(self.action_space, action)
+            self.world.send(action)
+            received = self.world.received_at
+            reading = self.world.read()
+            read_at = self.clock.now()
+            x_next = self.augment(reading.obs, action)
+            timing = Timing(
+                boundary=boundary,
+                boundary_error=received - boundary,
+                obs_age=read_at - reading.time,
+                compute_s=decision.compute_s if decision is not None else math.nan,
+                lateness=lateness,
+                version=decision.version if decision is not None else -1,
+                ticks=reading.ticks,
+            )
+            self.steps += 1
+            yield Step(
+                index,
+                x,
+                action,
+                reading.reward,
+                x_next,
+                reading.terminated,
+                reading.truncated,
+                on_time,
+                timing,
+                reading.info,
+            )
+            if reading.terminated or reading.truncated:
+                return
+            applied, x, index = action, x_next, index + 1
+            self.actor.offer(x, index, read_at)

@@ -1,0 +1,90 @@
+"""Episodes of the real-time loop with their telemetry: what ``rtrl run`` runs.
+
+:func:`build_loop` makes the clock, world and actor for ``clock = "wall" | "virtual"``
+around a Gymnasium env in the turn-based setting (the loop itself adds the pending action:
+``x = (s, a)`` as RealTimeMDP does); :func:`run_episodes` runs episodes and records every
+step into ``RUN_DIR/realtime/<n>/`` (:mod:`rtrl.realtime.telemetry`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import gymnasium as gym
+
+from rtrl.realtime.actor import ThreadActor, VirtualActor
+from rtrl.realtime.clock import Clock, VirtualClock, WallClock
+from rtrl.realtime.loop import LoopConfig, RealTimeLoop
+from rtrl.realtime.telemetry import Telemetry
+from rtrl.realtime.world import SelfMovingWorld, SteppedWorld, World
+
+ClockName = Literal["wall", "virtual"]
+WorldName = Literal["stepped", "moving"]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode's return, length and late steps."""
+
+    ret: float
+    length: int
+    late: int
+
+
+def build_loop(
+    env: gym.Env[Any, Any],
+    policy: Callable[[Any], Any],
+    config: LoopConfig,
+    clock_name: ClockName = "wall",
+    world_name: WorldName | None = None,
+    compute_s: float | Callable[[], float] = 0.0,
+) -> RealTimeLoop:
+    """The loop for ``env`` and ``policy``.
+
+    Args:
+        clock_name: ``wall`` (the policy computes in a thread) or ``virtual`` (its compute
+            time is ``compute_s``, modelled).
+        world_name: ``moving`` (the env ticks every ``config.dt`` on its own) or
+            ``stepped``; default: ``moving`` on the wall clock, ``stepped`` on the virtual one.
+    """
+    clock: Clock = WallClock() if clock_name == "wall" else VirtualClock()
+    world_name = world_name or ("moving" if clock_name == "wall" else "stepped")
+    world: World
+    if world_name == "moving":
+        initial = RealTimeLoop.default_initial_action(env.action_space, config)
+        world = SelfMovingWorld(env, config.dt, clock, initial)
+    else:
+        world = SteppedWorld(env, clock)
+    config.check(world)
+    actor = ThreadActor(policy, clock) if clock_name == "wall" else VirtualActor(policy, compute_s)
+    return RealTimeLoop(world, actor, clock, config)
+
+
+def next_folder(run_dir: Path) -> Path:
+    """``run_dir/realtime/<n>``, ``n`` one more than the largest there (0 first)."""
+    root = run_dir / "realtime"
+    taken = [int(p.name) for p in root.glob("*") if p.name.isdigit()] if root.is_dir() else []
+    return root / str(max(taken, default=-1) + 1)
+
+
+def run_episodes(
+    loop: RealTimeLoop, episodes: int, seeds: list[int], telemetry: Telemetry
+) -> list[Episode]:
+    """Run ``episodes`` episodes (episode ``i`` reset with ``seeds[i]``), recording each step."""
+    results = []
+    try:
+        for i in range(episodes):
+            total, length, late = 0.0, 0, loop.late_steps
+            for step in loop.episode(seeds[i]):
+                telemetry.record(step)
+                total, length = total + step.reward, length + 1
+            telemetry.end_episode()
+            results.append(Episode(total, length, loop.late_steps - late))
+    finally:
+        loop.actor.close()
+        loop.world.close()
+        telemetry.close()
+    return results

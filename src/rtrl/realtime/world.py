@@ -1,0 +1,243 @@
+"""The world the real-time loop acts on: a small interface and its two adapters.
+
+A :class:`World` receives actions (``send``) and is read (``read``): the latest
+observation, the reward since the previous read, and the episode's flags. ``reset`` blocks
+until a new episode starts. Two adapters wrap a Gymnasium env (docs/realtime.md, "Worlds"):
+
+- :class:`SteppedWorld`: the loop moves the world. ``send(a)`` ends the step that the
+  previously sent action governed (``env.step`` with it) and holds ``a`` for the next one,
+  so a step of the loop is a step of the env; it can wait for a late action (the step
+  stretches), since nothing moves between boundaries.
+- :class:`SelfMovingWorld`: a simulator with a clock of its own. Every ``dt`` it ticks
+  (``env.step``) with the latest action received before the tick; a read returns the
+  latest completed tick, its reward is the sum over the ticks since the previous read, and
+  ``terminated``/``truncated`` latch. With the wall clock it ticks in a thread of its own;
+  with the virtual clock it computes the ticks that are due whenever it is used, so it is
+  exact and deterministic. It never waits for the agent.
+
+Real hardware implements the same five members (see docs/realtime.md, "Your own system").
+Each ``send`` records ``received_at``, the clock time at which the world got the action:
+the boundary error is measured there, not in the loop.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import gymnasium as gym
+
+from rtrl.realtime.clock import Clock
+
+
+@dataclass(frozen=True)
+class Reading:
+    """What one ``read`` returns."""
+
+    obs: Any
+    reward: float
+    terminated: bool
+    truncated: bool
+    info: dict[str, Any] = field(default_factory=dict)
+    time: float = 0.0
+    """Clock time at which ``obs`` was produced (its age is the boundary time minus this)."""
+    ticks: int = 1
+    """Env steps the reward sums (a self-moving world's ticks since the previous read)."""
+
+
+class World(Protocol):
+    """What the loop needs from a system that moves while the agent thinks."""
+
+    observation_space: gym.Space[Any]
+    action_space: gym.Space[Any]
+    can_wait: bool
+    """True if nothing moves between boundaries, so a step may stretch (``--late wait``)."""
+    received_at: float
+    """Clock time at which the last ``send`` reached the world."""
+
+    def reset(self, seed: int | None = None) -> Reading:
+        """Start an episode (blocks until it has); the reading holds its first observation."""
+        ...
+
+    def send(self, action: Any) -> None:
+        """Apply ``action`` from now on."""
+        ...
+
+    def read(self) -> Reading:
+        """The latest observation, the reward since the previous read, the flags."""
+        ...
+
+    def close(self) -> None:
+        """Stop the world (its thread, its env)."""
+        ...
+
+
+class SteppedWorld:
+    """A Gymnasium env stepped by the loop: one ``env.step`` per ``send`` after the first."""
+
+    can_wait = True
+
+    def __init__(self, env: gym.Env[Any, Any], clock: Clock) -> None:
+        self.env, self.clock = env, clock
+        self.observation_space, self.action_space = env.observation_space, env.action_space
+        self.received_at = 0.0
+        self._held: Any = None
+        self._reading: Reading | None = None
+
+    def reset(self, seed: int | None = None) -> Reading:
+        obs, info = self.env.reset(seed=seed)
+        self._held = None
+        self._reading = Reading(obs, 0.0, False, False, info, self.clock.now(), 0)
+        return self._reading
+
+    def send(self, action: Any) -> None:
+        self.received_at = self.clock.now()
+        if self._reading is None:
+            raise gym.error.ResetNeeded("call reset() before send()")
+        if self._held is not None:  # the step the held action governed ends now
+            obs, reward, terminated, truncated, info = self.env.step(self._held)
+            self._reading = Reading(
+                obs, float(reward), bool(terminated), bool(truncated), info, self.clock.now()
+            )
+        self._held = action
+
+    def read(self) -> Reading:
+        if self._reading is None:
+            raise gym.error.ResetNeeded("call reset() before read()")
+        return self._reading
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class SelfMovingWorld:
+    """A Gymnasium env ticking every ``dt`` on its own (zero-order hold of the action).
+
+    Args:
+        env: the simulated system; each tick is one ``env.step``.
+        dt: seconds between ticks (Pendulum-v1's physics step is 0.05 s: true real time).
+        clock: a :class:`~rtrl.realtime.clock.WallClock` (a thread ticks) or a
+            :class:`~rtrl.realtime.clock.VirtualClock` (due ticks computed on use).
+        initial_action: applied from reset until the first ``send``.
+    """
+
+    can_wait = False
+
+    def __init__(self, env: gym.Env[Any, Any], dt: float, clock: Clock, initial_action: Any):
+        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite number of seconds > 0, got {dt!r}")
+        self.env, self.dt, self.clock = env, float(dt), clock
+        self.observation_space, self.action_space = env.observation_space, env.action_space
+        self.received_at = 0.0
+        self.initial_action = initial_action
+        self.overruns = 0
+        """Ticks that started late because the previous ``env.step`` took longer than dt."""
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._action: Any = initial_action
+        self._origin = 0.0
+        self._ticks = 0
+        self._state: dict[str, Any] = {}
+
+    # The tick itself, shared by both clocks (call with the lock held).
+    def _tick(self) -> None:
+        obs, reward, terminated, truncated, info = self.env.step(self._action)
+        self._ticks += 1
+        s = self._state
+        s.update(obs=obs, info=info, time=self._origin + self._ticks * self.dt)
+        s["reward"] += float(reward)
+        s["pending_ticks"] += 1
+        s["terminated"] = s["terminated"] or bool(terminated)
+        s["truncated"] = s["truncated"] or bool(truncated)
+
+    def _done(self) -> bool:
+        return self._state["terminated"] or self._state["truncated"]
+
+    def _catch_up(self, until: float) -> None:
+        """Virtual clock: run the ticks due at or before ``until``."""
+        while not self._done() and self._origin + (self._ticks + 1) * self.dt <= until:
+            self._tick()
+
+    def _run(self) -> None:
+        """Wall clock: tick at origin + n·dt until the episode ends or stop is set."""
+        try:
+            while not self._stop.is_set():
+                due = self._origin + (self._ticks + 1) * self.dt
+                if self.clock.wait_until(due) - due > self.dt:
+                    self.overruns += 1
+                with self._lock:
+                    if self._stop.is_set() or self._done():
+                        return
+                    self._tick()
+                    self._state["time"] = self.clock.now()  # when the tick completed
+        except BaseException as error:  # surfaced by the next read or send
+            self._error = error
+
+    def _stop_thread(self) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+
+    def reset(self, seed: int | None = None) -> Reading:
+        self._stop_thread()
+        obs, info = self.env.reset(seed=seed)
+        self._action, self._ticks, self._error = self.initial_action, 0, None
+        self._origin = self.clock.now()
+        self._state = dict(
+            obs=obs,
+            info=info,
+            time=self._origin,
+            reward=0.0,
+            pending_ticks=0,
+            terminated=False,
+            truncated=False,
+        )
+        if not self.clock.virtual:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="rtrl-world", daemon=True)
+            self._thread.start()
+        return self.read()
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"the world's tick failed: {self._error!r}") from self._error
+
+    def send(self, action: Any) -> None:
+        with self._lock:
+            self.received_at = self.clock.now()
+            if self.clock.virtual:
+                self._catch_up(self.received_at)
+            self._raise_error()
+            self._action = action
+
+    def read(self) -> Reading:
+        with self._lock:
+            if self.clock.virtual:
+                self._catch_up(self.clock.now())
+            self._raise_error()
+            s = self._state
+            reading = Reading(
+                s["obs"],
+                s["reward"],
+                s["terminated"],
+                s["truncated"],
+                dict(s["info"]),
+                s["time"],
+                s["pending_ticks"],
+            )
+            s["reward"], s["pending_ticks"] = 0.0, 0
+            return reading
+
+    @property
+    def ticks(self) -> int:
+        """Ticks since the last reset."""
+        return self._ticks
+
+    def close(self) -> None:
+        self._stop_thread()
+        self.env.close()

@@ -1,0 +1,85 @@
+"""rtrl run: a trained agent against a clock; on the virtual clock it is RTMDP evaluation."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from rtrl.envs import make_env
+from rtrl.training.evaluate_run import load_run_agent
+from tests.cli_runner import TINY, run_rtrl
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "rtac"
+    assert run_rtrl("train", "rtac", *TINY, "--steps", "200", "--out", str(out)).returncode == 0
+    return out
+
+
+def virtual(run_dir: Path, flags: str):
+    """``rtrl run RUN_DIR --dt 0.05 --clock virtual FLAGS``."""
+    return run_rtrl("run", str(run_dir), "--dt", "0.05", "--clock", "virtual", *flags.split())
+
+
+def test_virtual_clock_with_a_fast_policy_is_the_rtmdp_return(run_dir: Path) -> None:
+    result = virtual(run_dir, "--compute-ms 10 --episodes 2 --seed 3 --json")
+    assert result.returncode == 0, result.stderr
+    got = json.loads(result.stdout)
+    spec, agent, _ = load_run_agent(run_dir)
+    env = make_env(spec.env)  # RealTimeMDP(E): Theorem 1
+    returns = []
+    for seed in (3, 4):
+        obs, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(agent.act(obs, deterministic=True))
+            total, done = total + float(reward), terminated or truncated
+        returns.append(total)
+    assert got["returns"] == returns
+    assert got["timing"]["steps"] == 400
+    assert got["timing"]["late_steps"] == 0
+    assert got["timing"]["compute_s"]["max"] == pytest.approx(0.01)
+    folder = Path(got["folder"])
+    assert folder == run_dir / "realtime" / "0"
+    with (folder / "steps.csv").open() as handle:
+        assert sum(1 for _ in csv.DictReader(handle)) == 400
+    assert json.loads((folder / "summary.json").read_text())["steps"] == 400
+
+
+def test_a_slow_policy_is_late_and_text_output_reports_it(run_dir: Path) -> None:
+    result = virtual(run_dir, "--compute-ms 75 --late safe --safe-action 0")
+    assert result.returncode == 0, result.stderr
+    assert "late rule safe" in result.stdout
+    assert "late 200 (100.00 %)" in result.stdout  # every decision is stale: 75 ms > 50 ms
+
+
+def test_wall_clock_run_of_a_turn_based_sac_warns(tmp_path: Path) -> None:
+    out = tmp_path / "sac-e"
+    train = run_rtrl("train", "sac", *TINY, "--no-real-time", "--steps", "200", "--out", str(out))
+    assert train.returncode == 0, train.stderr
+    result = run_rtrl("run", str(out), "--dt", "0.005")
+    assert result.returncode == 0, result.stderr
+    assert "trained in the turn-based setting" in result.stderr
+    assert "wall clock, dt 0.005 s" in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--dt", "0"], "--dt must be a number of seconds > 0"),
+        (["--dt", "-1"], "--dt must be a number of seconds > 0"),
+        (["--dt", "0.05", "--late", "wait"], "--late wait needs --world stepped"),
+        (["--dt", "0.05", "--late", "safe"], "--late safe needs --safe-action"),
+        (["--dt", "0.05", "--compute-ms", "5"], "--compute-ms models compute time"),
+        (["--dt", "0.05", "--episodes", "0"], "--episodes must be a positive integer"),
+    ],
+)
+def test_bad_input_is_one_line(run_dir: Path, flags: list[str], message: str) -> None:
+    result = run_rtrl("run", str(run_dir), *flags)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

@@ -1,0 +1,68 @@
+"""Telemetry of the loop: exact values on the virtual clock, files, bounded quantiles."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rtrl.realtime import LoopConfig, RealTimeLoop, SteppedWorld, VirtualActor, VirtualClock
+from rtrl.realtime.telemetry import COLUMNS, Quantiles, Telemetry, format_summary
+from tests.realtime.test_loop import COMPUTE, Counter, state_policy, times
+
+
+def test_quantiles_match_numpy_within_a_bin():
+    rng = np.random.default_rng(0)
+    values = rng.lognormal(-6, 1.0, 20_000)
+    q = Quantiles()
+    for v in values:
+        q.add(float(v))
+    q.add(math.nan)
+    for p in (0.5, 0.99):
+        assert q.quantile(p) == pytest.approx(np.quantile(values, p), rel=0.025)
+    assert q.n == 20_000
+    assert q.max == values.max()
+    assert q.summary()["mean"] == pytest.approx(values.mean())
+    assert math.isnan(Quantiles().quantile(0.5))
+    constant = Quantiles()
+    for _ in range(10):
+        constant.add(0.05)
+    assert constant.quantile(0.5) == constant.quantile(0.99) == 0.05
+
+
+def test_telemetry_of_a_virtual_run_is_exact(tmp_path):
+    clock = VirtualClock()
+    loop = RealTimeLoop(
+        SteppedWorld(Counter(), clock),
+        VirtualActor(state_policy, times(*COMPUTE)),
+        clock,
+        LoopConfig(dt=1.0),
+    )
+    telemetry = Telemetry(tmp_path / "realtime" / "0", flush_every=3)
+    for step in loop.episode(seed=0):
+        values = telemetry.record(step)
+        if step.index == 6:
+            break
+    assert values["period"] == 1.0
+    summary = telemetry.close()
+    assert summary["steps"] == 7
+    assert summary["late_steps"] == 3
+    assert summary["late_share"] == pytest.approx(3 / 7)
+    assert summary["compute_s"]["n"] == 4  # the 4 decisions applied: 0.5, 0.5, 0.5, 0.2
+    assert summary["compute_s"]["max"] == 0.5
+    assert summary["compute_s"]["median"] == pytest.approx(0.5, rel=0.012)
+    assert summary["period"]["n"] == 6
+    assert summary["period"]["max"] == 1.0
+    assert summary["period"]["median"] == 1.0
+    with (tmp_path / "realtime" / "0" / "steps.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0]) == list(COLUMNS)
+    assert [int(r["on_time"]) for r in rows] == [1, 0, 1, 1, 0, 0, 1]
+    assert [float(r["boundary"]) for r in rows] == [1, 2, 3, 4, 5, 6, 7]
+    assert [int(r["version"]) for r in rows] == [0, -1, 0, 0, -1, -1, 0]
+    saved = json.loads((tmp_path / "realtime" / "0" / "summary.json").read_text())
+    assert saved["late_steps"] == 3
+    assert "late 3 (42.86 %)" in format_summary(summary)

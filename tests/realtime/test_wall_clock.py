@@ -1,0 +1,74 @@
+"""The loop on the wall clock: one short run with generous tolerances (machines are shared),
+and a policy that raises in the actor's thread."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from rtrl.realtime import (
+    LoopConfig,
+    RealTimeLoop,
+    SelfMovingWorld,
+    SteppedWorld,
+    ThreadActor,
+    WallClock,
+)
+
+
+def test_wall_clock_waits_until_the_time():
+    clock = WallClock()
+    start = clock.now()
+    reached = clock.wait_until(start + 0.02)
+    assert reached >= start + 0.02
+    assert clock.now() - start < 0.5
+    assert clock.wait_until(0.0) >= reached  # a past time returns at once
+    with pytest.raises(ValueError, match="spin_s"):
+        WallClock(spin_s=-1)
+
+
+def test_a_fast_policy_on_the_wall_clock_keeps_the_period_and_the_world_keeps_ticking():
+    clock = WallClock()
+    world = SelfMovingWorld(gym.make("Pendulum-v1"), 0.01, clock, np.zeros(1, np.float32))
+    actor = ThreadActor(lambda x: np.array([np.sin(x[2])], np.float32), clock)
+    loop = RealTimeLoop(world, actor, clock, LoopConfig(dt=0.02))
+    started = time.perf_counter()
+    steps = []
+    for step in loop.episode(seed=0):
+        steps.append(step)
+        if len(steps) == 40:
+            break
+    elapsed = time.perf_counter() - started
+    actor.close()
+    world.close()
+    boundaries = np.array([s.timing.boundary for s in steps])
+    assert np.all(np.diff(boundaries) > 0)
+    assert np.diff(boundaries).mean() == pytest.approx(0.02, rel=0.5)
+    assert 0.8 * elapsed / 0.01 - 5 <= world.ticks <= elapsed / 0.01 + 2  # it never waits
+    assert sum(s.timing.ticks for s in steps) <= world.ticks
+    assert all(s.timing.boundary_error >= 0 for s in steps)  # never before the boundary
+    assert loop.late_steps <= 20  # generous: the machine may be busy
+
+
+def test_a_policy_that_raises_in_its_thread_stops_the_loop_with_the_safe_action():
+    clock = WallClock()
+    world = SteppedWorld(gym.make("Pendulum-v1"), clock)
+    sent = []
+    original = world.send
+    world.send = lambda a: (sent.append(float(a[0])), original(a))[1]
+    calls = iter(range(1000))
+
+    def policy(x):
+        if next(calls) == 3:
+            raise FloatingPointError("NaN in the actor")
+        return np.array([0.5], np.float32)
+
+    actor = ThreadActor(policy, clock)
+    loop = RealTimeLoop(world, actor, clock, LoopConfig(dt=0.01, late="wait", safe_action=[-1]))
+    with pytest.raises(RuntimeError, match="the policy failed"):
+        list(loop.episode(seed=0))
+    assert sent[-1] == -1.0
+    actor.close()
