@@ -83,3 +83,20 @@ def test_bad_input_is_one_line(run_dir: Path, flags: list[str], message: str) ->
     assert result.returncode == 2
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_bench_latency_reports_each_acting_path(run_dir: Path) -> None:
+    result = run_rtrl("bench", "latency", str(run_dir), "--calls", "300")
+    assert result.returncode == 0, result.stderr
+    rows = [line for line in result.stdout.splitlines() if line.startswith("| ")]
+    assert [r.split(" | ")[0] for r in rows[1:]] == [
+        "| act",
+        "| act_stochastic",
+        "| numpy",
+        "| numpy_stochastic",
+    ]
+    assert "choose --dt well above the p99" in result.stdout
+    for flags in (["latency"], ["lat", str(run_dir)], ["latency", str(run_dir), "--calls", "0"]):
+        bad = run_rtrl("bench", *flags)
+        assert bad.returncode == 2
+        assert len(bad.stderr.strip().splitlines()) == 1

@@ -1,9 +1,11 @@
-"""``rtrl bench [--quick] [--env ID] [--steps N] [--repeats N] [--agents sb3 sac rtac] ...``."""
+"""``rtrl bench [--quick] [--env ID] [--steps N] [--repeats N] [--agents sb3 sac rtac] ...``
+and ``rtrl bench latency RUN_DIR [--calls N]`` (a trained policy's acting latency)."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 from rtrl.cli.errors import UserError
@@ -23,15 +25,54 @@ def add_parser(commands: Any) -> None:
         ),
     )
     parser.add_argument(
+        "target",
+        nargs="*",
+        metavar="latency RUN_DIR",
+        help="`latency RUN_DIR`: acting latency of RUN_DIR's policy (median, p99), to choose "
+        "rtrl run's --dt; no argument: the training-speed benchmark",
+    )
+    parser.add_argument(
+        "--calls",
+        type=int,
+        default=20_000,
+        metavar="N",
+        help="latency: timed calls per acting path [default: 20000]",
+    )
+    parser.add_argument(
         "--quick", action="store_true", help="a seconds-long smoke run (Pendulum-v1, tiny counts)"
     )
     owners = add_config_flags(parser, [("bench", BenchConfig)])
     parser.set_defaults(run=run, owners=owners)
 
 
+def latency(args: argparse.Namespace) -> int:
+    """Median and p99 µs of one observation → one action, for each acting path."""
+    from rtrl.experiments.bench_timing import act_latencies
+    from rtrl.training.evaluate_run import load_run_agent
+
+    if len(args.target) != 2 or args.target[0] != "latency":
+        raise UserError(f"unknown bench target {' '.join(args.target)!r}: use `latency RUN_DIR`")
+    if args.calls <= 0:
+        raise UserError(f"--calls must be a positive integer, got {args.calls}")
+    spec, agent, step = load_run_agent(Path(args.target[1]))
+    print(f"{spec.agent} on {spec.env.id} at step {step}: acting latency, {args.calls} calls")
+    print("| path | median µs | p99 µs |\n|---|---|---|")
+    worst = 0.0
+    for path, (median, p99) in act_latencies(agent, args.calls).items():
+        print(f"| {path} | {median:.1f} | {p99:.1f} |")
+        worst = max(worst, p99)
+    print(
+        f"rtrl run acts with `act` (stochastic when training): choose --dt well above the "
+        f"p99 (here {worst / 1000:.3f} ms) plus the world's own step (docs/realtime.md)"
+    )
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from rtrl.experiments.bench import QUICK, BenchConfig, run_bench
 
+    if args.target:
+        return latency(args)
     base = QUICK if args.quick else BenchConfig()
     try:
         config = dataclasses.replace(base, **explicit_fields(args, args.owners, "bench"))
