@@ -1,4 +1,4 @@
-"""RTAC on late rows of the real-time runtime (``extras["on_time"] == 0``): the value target
+"""RTAC on late rows of the real-time runtime (``extras["chosen"] == 0``): the value target
 keeps the stored (applied) next action and drops the entropy term; the policy loss leaves
 late rows out. Without the column, or with every row on time, nothing changes."""
 
@@ -14,8 +14,8 @@ from tests.agents.test_rtac import make_rtac
 LATE = torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0])
 
 
-def with_on_time(batch: Batch, on_time: torch.Tensor) -> Batch:
-    return batch._replace(extras={"on_time": on_time})
+def with_chosen(batch: Batch, chosen: torch.Tensor) -> Batch:
+    return batch._replace(extras={"chosen": chosen})
 
 
 def agent() -> RTAC:
@@ -28,7 +28,7 @@ def agent() -> RTAC:
 def test_every_row_on_time_changes_nothing():
     rtac, batch = agent(), make_batch()
     (noise,) = outside_noise(batch.action.shape, 1)
-    timed = with_on_time(batch, torch.ones(7))
+    timed = with_chosen(batch, torch.ones(7))
     y, y_timed = rtac.value_target(batch, noise), rtac.value_target(timed, noise)
     assert torch.equal(y, y_timed)
     plain, late = rtac.losses(batch, y, noise), rtac.losses(timed, y, noise)
@@ -40,7 +40,7 @@ def test_late_rows_bootstrap_on_the_stored_next_action_without_entropy():
     rtac, batch = agent(), make_batch()
     (noise,) = outside_noise(batch.action.shape, 1)
     y_plain = rtac.value_target(batch, noise)
-    y = rtac.value_target(with_on_time(batch, LATE), noise)
+    y = rtac.value_target(with_chosen(batch, LATE), noise)
     on = LATE > 0
     assert torch.equal(y[on], y_plain[on])
     cfg = rtac.config
@@ -56,7 +56,7 @@ def test_late_rows_bootstrap_on_the_stored_next_action_without_entropy():
 def test_the_policy_loss_is_the_mean_over_on_time_rows():
     rtac, batch = agent(), make_batch()
     (noise,) = outside_noise(batch.action.shape, 1)
-    timed = with_on_time(batch, LATE)
+    timed = with_chosen(batch, LATE)
     y = rtac.value_target(timed, noise)
     got = rtac.losses(timed, y, noise).policy
     on = LATE > 0
@@ -71,7 +71,7 @@ def test_the_policy_loss_is_the_mean_over_on_time_rows():
 def test_an_all_late_batch_has_a_zero_policy_term_and_still_trains_the_values():
     rtac, batch = agent(), make_batch()
     (noise,) = outside_noise(batch.action.shape, 1)
-    timed = with_on_time(batch, torch.zeros(7))
+    timed = with_chosen(batch, torch.zeros(7))
     y = rtac.value_target(timed, noise)
     loss = rtac.losses(timed, y, noise)
     assert torch.equal(loss.policy, rtac.popart.normalize(torch.tensor(0.0)))

@@ -95,7 +95,7 @@ def test_bench_latency_reports_each_acting_path(run_dir: Path) -> None:
         "| numpy",
         "| numpy_stochastic",
     ]
-    assert "choose --dt well above the p99" in result.stdout
+    assert "Choose --dt well above it" in result.stdout
     for flags in (["latency"], ["lat", str(run_dir)], ["latency", str(run_dir), "--calls", "0"]):
         bad = run_rtrl("bench", *flags)
         assert bad.returncode == 2

@@ -168,6 +168,7 @@ def test_late_rule_repeat_applies_the_last_action_and_discards_stale_decisions()
     loop, out = run(world, times(*COMPUTE), steps=7)
     assert [float(s.action[0]) for s in out] == [0, 0, 2, 3, 3, 3, 6]
     assert [s.on_time for s in out] == [True, False, True, True, False, False, True]
+    assert [s.chosen for s in out] == [s.on_time for s in out]
     assert loop.late_steps == 3
     assert loop.actor.completed == 6  # from x_0, x_1, x_2, x_3, x_4, x_6: two discarded
     # The reward of step k is the action applied during it (the counter's reward).
@@ -208,6 +209,7 @@ def test_late_rule_wait_stretches_the_step():
     loop, out = run(SteppedWorld(Counter(), clock), times(*COMPUTE), late="wait", steps=6)
     assert [float(s.action[0]) for s in out] == [0, 1, 2, 3, 4, 5]
     assert [s.on_time for s in out] == [True, False, True, True, False, True]
+    assert all(s.chosen for s in out)  # waited for: π's own choice, an RTMDP transition
     assert [s.timing.boundary for s in out] == [1, 2.5, 3.5, 4.5, 7.0, 8.0]
     assert [s.timing.lateness for s in out] == [0, 0.5, 0, 0, 1.5, 0]
     assert [s.timing.compute_s for s in out] == pytest.approx([0.5, 1.5, 0.5, 0.5, 2.5, 0.2])
@@ -308,6 +310,38 @@ def test_a_world_that_raises_gets_the_safe_action_and_the_error_propagates(movin
     with pytest.raises((OSError, RuntimeError), match="sensor unplugged"):
         run(world, 0.1, safe=[-7.0])
     assert sent[-1] == -7.0
+    assert world.applied[0] == -7.0  # what the world holds, not only what was sent
+
+
+def test_ctrl_c_in_the_world_gets_the_safe_action_and_propagates():
+    clock = VirtualClock()
+
+    class Interrupted(Counter):
+        def step(self, action):
+            if self.t == 2:
+                raise KeyboardInterrupt
+            return super().step(action)
+
+    world = SteppedWorld(Interrupted(), clock)
+    with pytest.raises(KeyboardInterrupt):
+        run(world, 0.1, safe=[-5.0])
+    assert world.applied[0] == -5.0
+
+
+def test_no_decision_crosses_an_episode_boundary():
+    """A computation still running when an episode ends is dropped, and it keeps the
+    actor busy until it ends: episode 2's first step is late, not given episode 1's action."""
+    clock = VirtualClock()
+    loop = RealTimeLoop(
+        SteppedWorld(Counter(length=1), clock),
+        VirtualActor(state_policy, 1.5),
+        clock,
+        LoopConfig(dt=1.0),
+    )
+    first = list(loop.episode(seed=0))
+    second = list(loop.episode(seed=1))
+    assert [s.on_time for s in first + second] == [False, False]
+    assert loop.actor.completed == 0
 
 
 def test_a_policy_that_raises_gets_the_safe_action_and_the_error_propagates():

@@ -53,6 +53,35 @@ def test_a_fast_policy_on_the_wall_clock_keeps_the_period_and_the_world_keeps_ti
     assert loop.late_steps <= 20  # generous: the machine may be busy
 
 
+def test_a_thread_actor_never_applies_a_decision_from_the_previous_episode():
+    """A one-step episode whose decision is late; the next episode's first step must not
+    get it (the actor's indices restart at 0 in each episode)."""
+
+    class OneStep(gym.Env):
+        observation_space = gym.spaces.Box(-1e6, 1e6, (1,), np.float32)
+        action_space = gym.spaces.Box(-1e6, 1e6, (1,), np.float32)
+        episode = 0
+
+        def reset(self, *, seed=None, options=None):
+            self.episode += 1
+            return np.array([100.0 * self.episode], np.float32), {}
+
+        def step(self, action):
+            return np.zeros(1, np.float32), 0.0, True, False, {}
+
+    def slow(x):
+        time.sleep(0.15)
+        return np.array([x[0]], np.float32)
+
+    clock = WallClock()
+    actor = ThreadActor(slow, clock)
+    loop = RealTimeLoop(SteppedWorld(OneStep(), clock), actor, clock, LoopConfig(dt=0.1))
+    steps = [step for episode in range(2) for step in loop.episode(seed=episode)]
+    actor.close()
+    assert [float(s.action[0]) for s in steps] == [0.0, 0.0]  # the initial action, twice
+    assert not any(s.on_time for s in steps)
+
+
 def test_a_policy_that_raises_in_its_thread_stops_the_loop_with_the_safe_action():
     clock = WallClock()
     world = SteppedWorld(gym.make("Pendulum-v1"), clock)

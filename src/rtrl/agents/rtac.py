@@ -26,10 +26,10 @@ neither discounted nor masked; the policy loss masks the bootstrap by ``1 − te
 
 **Late rows** (the real-time runtime, docs/realtime.md): replacing the stored next action by
 ``ã`` assumes that the action chosen at ``x_t`` is the one applied next. A transition whose
-batch column ``extras["on_time"]`` is 0 had its next action chosen by a late rule instead,
+batch column ``extras["chosen"]`` is 0 had its next action chosen by a late rule instead,
 so on such rows step 1 keeps the stored ``x_{t+1}`` (the applied action) and drops the
 entropy term (no choice of π was applied), and step 5 leaves them out: the policy loss is
-the mean over on-time rows. Without that column every row is on time.
+the mean over the other rows. Without that column every row counts as chosen.
 """
 
 from __future__ import annotations
@@ -58,11 +58,11 @@ from rtrl.wrappers.layout import ObservationLayout
 _WRAP_HINT = "wrap the env as rtrl.wrappers.RealTimeMDP(env) (flat form, the default)"
 
 
-def on_time_rows(batch: Batch) -> torch.Tensor | None:
-    """``(B,)`` 1.0 where the next action is the one chosen at ``x_t``, 0.0 on late rows;
-    None when the batch has no ``on_time`` column (every row on time)."""
-    on_time = batch.extras.get("on_time")
-    return None if on_time is None else on_time.reshape(-1).to(batch.reward.dtype)
+def chosen_rows(batch: Batch) -> torch.Tensor | None:
+    """``(B,)`` 1.0 where the next action is π's choice at ``x_t``, 0.0 where a late rule
+    chose it; None when the batch has no ``chosen`` column (every row chosen)."""
+    chosen = batch.extras.get("chosen")
+    return None if chosen is None else chosen.reshape(-1).to(batch.reward.dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,11 +199,11 @@ class RTAC(OffPolicyAgent):
         v_next = self.model.value_at(next_x, frozen=True).amin(0)  # (5), gradient to ã only
         bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
         rows = cfg.entropy_scale * log_prob - bootstrap * self.popart.unnormalize(v_next)
-        on_time = on_time_rows(batch)
-        if on_time is None:
+        chosen = chosen_rows(batch)
+        if chosen is None:
             policy = rows.mean()
         else:  # late rows: their next action was not π's choice
-            policy = (rows * on_time).sum() / on_time.sum().clamp(min=1.0)
+            policy = (rows * chosen).sum() / chosen.sum().clamp(min=1.0)
         policy = self.popart.normalize(policy)
         total = cfg.beta * policy + (1.0 - cfg.beta) * value
         return RTACLoss(value, policy, total, log_prob.detach())
@@ -228,10 +228,10 @@ class RTAC(OffPolicyAgent):
         action, log_prob = self.model.act_policy(flat(batch.obs)).reparameterize(noise)
         next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã)
         entropy = cfg.entropy_scale * log_prob
-        on_time = on_time_rows(batch)
-        if on_time is not None:  # late rows: the stored (applied) next action, no entropy
-            next_x = torch.where(on_time.unsqueeze(-1) > 0, next_x, flat(batch.next_obs))
-            entropy = entropy * on_time
+        chosen = chosen_rows(batch)
+        if chosen is not None:  # late rows: the stored (applied) next action, no entropy
+            next_x = torch.where(chosen.unsqueeze(-1) > 0, next_x, flat(batch.next_obs))
+            entropy = entropy * chosen
         v_next = self.popart_target.unnormalize(self.model_target.value_at(next_x).amin(0))
         bootstrap = cfg.gamma * (1.0 - batch.terminated)
         return cfg.reward_scale * batch.reward + bootstrap * v_next - entropy

@@ -29,7 +29,7 @@ class Batch(NamedTuple):
         truncated: ``(B,)`` float32, 1.0 where the episode was cut by a time limit
             (bootstrap through it; kept for diagnostics).
         extras: ``{name: (B, *shape)}``, the per-transition columns the producer declared
-            (e.g. the real-time runtime's ``on_time`` flag); empty by default.
+            (e.g. the real-time runtime's ``chosen`` flag); empty by default.
     """
 
     obs: Observation

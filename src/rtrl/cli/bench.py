@@ -57,13 +57,13 @@ def latency(args: argparse.Namespace) -> int:
     spec, agent, step = load_run_agent(Path(args.target[1]))
     print(f"{spec.agent} on {spec.env.id} at step {step}: acting latency, {args.calls} calls")
     print("| path | median µs | p99 µs |\n|---|---|---|")
-    worst = 0.0
-    for path, (median, p99) in act_latencies(agent, args.calls).items():
+    found = act_latencies(agent, args.calls)
+    for path, (median, p99) in found.items():
         print(f"| {path} | {median:.1f} | {p99:.1f} |")
-        worst = max(worst, p99)
     print(
-        f"rtrl run acts with `act` (stochastic when training): choose --dt well above the "
-        f"p99 (here {worst / 1000:.3f} ms) plus the world's own step (docs/realtime.md)"
+        f"rtrl run acts with `act` (p99 {found['act'][1] / 1000:.3f} ms); acting while "
+        f"training would use `act_stochastic` (p99 {found['act_stochastic'][1] / 1000:.3f} "
+        "ms). Choose --dt well above it plus the world's own step (docs/realtime.md)."
     )
     return 0
 

@@ -134,9 +134,9 @@ def run(args: argparse.Namespace) -> int:
     if safe is not None and safe.shape != env.action_space.shape:
         raise UserError(f"--safe-action needs {env.action_space.shape} values, got {safe.size}")
     config = LoopConfig(dt=args.dt, late=args.late, safe_action=safe)
-    loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
+    loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)
     summary = telemetry.summary()

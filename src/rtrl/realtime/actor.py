@@ -12,7 +12,10 @@ boundary is never used (the loop has applied its late rule instead).
 - :class:`ThreadActor` runs the policy in a thread of its own on the wall clock.
 
 Both call ``policy(obs)`` and read ``version()`` (the weight snapshot the policy acts
-with, 0 without one) as each computation starts.
+with, 0 without one) as each computation starts. ``reset()`` starts a new episode: a
+computation still running from the previous one keeps the actor busy until it ends (a
+thread cannot be interrupted, and the virtual actor models the same), but its result is
+dropped, so no decision crosses an episode boundary.
 """
 
 from __future__ import annotations
@@ -64,11 +67,14 @@ class VirtualActor:
         self.policy, self.version = policy, version
         self._compute = compute_s if callable(compute_s) else (lambda: float(compute_s))
         self.completed = 0
+        self._running: Decision | None = None  # finished = its modelled end
+        self._epoch = self._running_epoch = 0
         self.reset()
 
     def reset(self) -> None:
-        """Forget all observations and decisions (a new episode)."""
-        self._running: Decision | None = None  # finished = its modelled end
+        """A new episode: forget the waiting observation and the decisions; a computation
+        still running ends at its modelled time, and its result is dropped."""
+        self._epoch += 1
         self._waiting: tuple[Any, int, float] | None = None  # (obs, index, earliest start)
         self._decisions: dict[int, Decision] = {}
 
@@ -78,6 +84,7 @@ class VirtualActor:
             raise ValueError(f"a modelled compute time must be >= 0 s, got {compute!r}")
         version = self.version()
         self._running = Decision(self.policy(obs), index, at, at + compute, version)
+        self._running_epoch = self._epoch
 
     def _advance(self, until: float) -> None:
         """Run the modelled timeline up to ``until``: finish and start computations."""
@@ -92,8 +99,9 @@ class VirtualActor:
             assert running is not None
             if running.finished > until:
                 return
-            self._decisions = {running.index: running}  # only the newest is ever collected
-            self.completed += 1
+            if self._running_epoch == self._epoch:  # else: from an episode that has ended
+                self._decisions = {running.index: running}  # only the newest is collected
+                self.completed += 1
             self._running = None
             if self._waiting is not None:  # back to back: the newest starts now
                 obs, index, at = self._waiting
@@ -138,7 +146,8 @@ class ThreadActor:
         self.policy, self.clock, self.version = policy, clock, version
         self.completed = 0
         self._cond = threading.Condition()
-        self._waiting: tuple[Any, int] | None = None
+        self._epoch = 0
+        self._waiting: tuple[Any, int, int] | None = None  # (obs, index, epoch)
         self._decisions: dict[int, Decision] = {}
         self._error: BaseException | None = None
         self._closed = False
@@ -153,7 +162,7 @@ class ThreadActor:
                 if self._closed:
                     return
                 assert self._waiting is not None
-                (obs, index), self._waiting = self._waiting, None
+                (obs, index, epoch), self._waiting = self._waiting, None
             started = self.clock.now()
             try:
                 version = self.version()
@@ -165,8 +174,9 @@ class ThreadActor:
                 return
             decision = Decision(action, index, started, self.clock.now(), version)
             with self._cond:
-                self._decisions = {index: decision}
-                self.completed += 1
+                if epoch == self._epoch:  # else: from an episode that has ended
+                    self._decisions = {index: decision}
+                    self.completed += 1
                 self._cond.notify_all()
 
     def _check(self) -> None:
@@ -174,14 +184,16 @@ class ThreadActor:
             raise RuntimeError(f"the policy failed: {self._error!r}") from self._error
 
     def reset(self) -> None:
-        """Forget the waiting observation and the decisions (a running one still ends)."""
+        """A new episode: forget the waiting observation and the decisions; a computation
+        still running ends, and its result is dropped."""
         with self._cond:
+            self._epoch += 1
             self._waiting, self._decisions = None, {}
 
     def offer(self, obs: Any, index: int, at: float) -> None:
         with self._cond:
             self._check()
-            self._waiting = (obs, index)
+            self._waiting = (obs, index, self._epoch)
             self._cond.notify_all()
 
     def collect(self, index: int, deadline: float) -> Decision | None:
@@ -197,9 +209,10 @@ class ThreadActor:
                 self._cond.wait()
             return self._decisions[index]
 
-    def close(self) -> None:
-        """Stop the thread after its current computation."""
+    def close(self, timeout: float = 5.0) -> None:
+        """Stop the thread after its current computation (waiting ``timeout`` seconds at
+        most: a policy that hangs is left behind in its daemon thread)."""
         with self._cond:
             self._closed = True
             self._cond.notify_all()
-        self._thread.join()
+        self._thread.join(timeout)

@@ -55,7 +55,8 @@ class WallClock:
 
     ``time.sleep`` overshoots by up to a scheduler tick (tens of µs on an idle Linux, ms
     elsewhere), so the last ``spin_s`` (default 1 ms) is a busy wait on
-    ``time.perf_counter``; that costs one core for ``spin_s`` per step.
+    ``time.perf_counter`` that yields (``time.sleep(0)``) on every turn, so the actor's and
+    the world's threads keep running; it costs one core for ``spin_s`` per step.
     """
 
     virtual = False
@@ -76,5 +77,5 @@ class WallClock:
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
         while (now := self.now()) < t:
-            pass
+            time.sleep(0)  # releases the GIL: the actor and world threads run meanwhile
         return now

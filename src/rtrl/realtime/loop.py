@@ -13,14 +13,16 @@ next action while the world moves (docs/realtime.md, "One step"):
    ``x_{k+1} = (s_{k+1}, a_{k+1})`` with the action actually applied, offer it.
 
 Each step yields a :class:`Step`: the transition ``(x_k, a_{k+1}, r_k, x_{k+1})`` with
-``a_{k+1}`` the applied action and ``on_time`` whether it is the actor's decision from
-``x_k`` (RTAC's target needs that: docs/realtime.md, "Late rows"), and its timing. With a
+``a_{k+1}`` the applied action, ``on_time`` (the actor's decision from ``x_k`` was ready by
+the boundary), ``chosen`` (``a_{k+1}`` is that decision: on time, or waited for; RTAC's
+target needs it, docs/realtime.md, "Late rows") and its timing. With a
 :class:`~rtrl.realtime.world.SteppedWorld`, a virtual clock and a policy faster than ``dt``,
 the transitions are those of stepping ``RealTimeMDP(env)`` with the same policy (Theorem 1;
 tested).
 
-On any exception (the world, the policy, Ctrl-C) the loop sends ``safe_action`` when one
-is configured, then lets the exception propagate.
+On any exception (the world, the policy, Ctrl-C) and when the consumer stops the episode
+early (closing the generator), the loop sends ``safe_action`` when one is configured
+(a stepped world takes that step), then lets the exception propagate.
 """
 
 from __future__ import annotations
@@ -83,6 +85,10 @@ class Step:
     terminated: bool
     truncated: bool
     on_time: bool
+    """The actor's decision from ``obs`` was ready by the boundary."""
+    chosen: bool
+    """``action`` is the actor's decision from ``obs`` (on time, or waited for): False
+    when a late rule (repeat, safe) chose it."""
     timing: Timing
     info: dict[str, Any]
 
@@ -215,17 +221,19 @@ class RealTimeLoop:
                 ticks=reading.ticks,
             )
             self.steps += 1
+            flags = dict(terminated=reading.terminated, truncated=reading.truncated)
+            chosen = decision is not None
             yield Step(
                 index,
                 x,
                 action,
                 reading.reward,
                 x_next,
-                reading.terminated,
-                reading.truncated,
-                on_time,
-                timing,
-                reading.info,
+                **flags,
+                on_time=on_time,
+                chosen=chosen,
+                timing=timing,
+                info=reading.info,
             )
             if reading.terminated or reading.truncated:
                 return

@@ -6,7 +6,7 @@
   memory stays bounded however long the loop runs): ``index, boundary, period,
   boundary_error, obs_age, compute_s, lateness, on_time, version, ticks, reward``;
 - keeps, per quantity, a :class:`Quantiles` sketch (log-spaced histogram: median and p99
-  to within 2.3 %, exact count, mean and max) in constant memory;
+  to within 1.2 %, exact count, mean and max) in constant memory;
 - writes ``FOLDER/summary.json`` on :meth:`Telemetry.close` (and :meth:`summary` gives
   it): steps, late steps and their share, and per quantity ``median, p99, max, mean, n``.
 

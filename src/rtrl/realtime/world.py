@@ -96,12 +96,18 @@ class SteppedWorld:
         self.received_at = self.clock.now()
         if self._reading is None:
             raise gym.error.ResetNeeded("call reset() before send()")
-        if self._held is not None:  # the step the held action governed ends now
-            obs, reward, terminated, truncated, info = self.env.step(self._held)
+        held, self._held = self._held, action  # held even if the step raises (a safe action)
+        if held is not None:  # the step the held action governed ends now
+            obs, reward, terminated, truncated, info = self.env.step(held)
+            # Stamped at the boundary: the observation's age includes env.step's time.
             self._reading = Reading(
-                obs, float(reward), bool(terminated), bool(truncated), info, self.clock.now()
+                obs, float(reward), bool(terminated), bool(truncated), info, self.received_at
             )
-        self._held = action
+
+    @property
+    def applied(self) -> Any:
+        """The action held for the coming step (None right after reset)."""
+        return self._held
 
     def read(self) -> Reading:
         if self._reading is None:
@@ -210,10 +216,17 @@ class SelfMovingWorld:
     def send(self, action: Any) -> None:
         with self._lock:
             self.received_at = self.clock.now()
-            if self.clock.virtual:
-                self._catch_up(self.received_at)
-            self._raise_error()
-            self._action = action
+            try:
+                if self.clock.virtual:
+                    self._catch_up(self.received_at)
+                self._raise_error()
+            finally:  # held even when the world failed (a safe action)
+                self._action = action
+
+    @property
+    def applied(self) -> Any:
+        """The action the world applies at its next tick."""
+        return self._action
 
     def read(self) -> Reading:
         with self._lock:
