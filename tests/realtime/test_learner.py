@@ -1,0 +1,134 @@
+"""Learning beside the loop: snapshots swap between steps, versions are recorded per step,
+the buffer gets the loop's transitions with their chosen flag, and the thread learner runs
+beside a wall-clock loop without blocking it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rtrl.agents import RTAC, RTACConfig
+from rtrl.buffers import ReplayBuffer
+from rtrl.envs import EnvConfig, make_env
+from rtrl.realtime import (
+    LoopConfig,
+    RealTimeLoop,
+    SteppedWorld,
+    ThreadActor,
+    VirtualActor,
+    VirtualClock,
+    WallClock,
+)
+from rtrl.realtime.learner import Learner, SnapshotBoard, SnapshotPolicy
+
+TINY = RTACConfig(hidden_sizes=(16, 16), batch_size=8)
+
+
+def setup(clock, compute=None):
+    rt_env = make_env(EnvConfig("Pendulum-v1"))
+    agent = RTAC.from_env(TINY, rt_env, seed=0)
+    buffer = ReplayBuffer(
+        rt_env.observation_space, rt_env.action_space, 500, extras={"chosen": ((), bool)}
+    )
+    board = SnapshotBoard(agent.numpy_policy(seed=0))
+    policy = SnapshotPolicy(board)
+    if compute is None:
+        actor = ThreadActor(policy, clock, policy.version)
+    else:
+        actor = VirtualActor(policy, compute, policy.version)
+    world = SteppedWorld(make_env(EnvConfig("Pendulum-v1", real_time=False)), clock)
+    loop = RealTimeLoop(world, actor, clock, LoopConfig(dt=0.05))
+    return agent, buffer, board, loop
+
+
+def store(buffer, step):
+    buffer.add(
+        step.obs,
+        step.action,
+        step.reward,
+        step.next_obs,
+        step.terminated,
+        step.truncated,
+        extras={"chosen": step.chosen},
+    )
+
+
+def test_snapshots_swap_between_steps_and_each_step_records_its_version():
+    clock = VirtualClock()
+    agent, buffer, board, loop = setup(clock, compute=0.01)
+    learner = Learner(agent, buffer, board, batch_size=8, start_training=20, publish_every=3)
+    versions = []
+    for step in loop.episode(seed=0):
+        store(buffer, step)
+        versions.append(step.timing.version)
+        learner.run(2)  # two updates per env step, in this thread: deterministic
+        if step.index == 39:
+            break
+    # no update before 20 transitions; then 2 per step, a snapshot every 3 updates
+    assert versions[:21] == [0] * 21
+    assert learner.updates == 2 * (40 - 19)
+    assert board.latest.version == learner.updates // 3
+    assert versions == sorted(versions)
+    assert versions[-1] == (2 * (39 - 19)) // 3  # the snapshot of the boundary before
+    batch = buffer.sample(8)
+    assert batch.extras["chosen"].dtype == torch.bool
+    assert bool(batch.extras["chosen"].all())  # 10 ms < 50 ms: never late
+
+
+def test_a_snapshot_is_a_copy_the_update_does_not_change():
+    clock = VirtualClock()
+    agent, buffer, board, loop = setup(clock, compute=0.01)
+    for step in loop.episode(seed=0):
+        store(buffer, step)
+        if step.index == 30:
+            break
+    learner = Learner(agent, buffer, board, batch_size=8, start_training=1)
+    learner.run(1)
+    snapshot = board.latest
+    x = np.zeros(4, np.float32)
+    before = snapshot.policy.act(x, deterministic=True)
+    learner.run(5)
+    assert np.array_equal(snapshot.policy.act(x, deterministic=True), before)
+    assert not np.array_equal(board.latest.policy.act(x, deterministic=True), before)
+
+
+def test_the_thread_learner_trains_beside_a_wall_clock_loop():
+    clock = WallClock()
+    agent, buffer, board, loop = setup(clock)
+    learner = Learner(agent, buffer, board, batch_size=8, start_training=10)
+    learner.start(threads=1)
+    steps = []
+    for step in loop.episode(seed=0):
+        store(buffer, step)
+        steps.append(step)
+        if len(steps) == 30:  # 1.5 s
+            break
+    learner.stop()
+    loop.actor.close()
+    assert learner.updates > 0
+    assert steps[-1].timing.version > 0  # a snapshot reached the actor
+    assert loop.late_steps <= 15  # generous: the machine is shared
+
+
+def test_a_failing_learner_is_reported():
+    class Broken:
+        def update(self, batch):
+            raise FloatingPointError("NaN loss")
+
+    class Full:
+        def __len__(self):
+            return 100
+
+        def sample(self, n):
+            return None
+
+    learner = Learner(Broken(), Full(), SnapshotBoard(None), batch_size=4, start_training=1)
+    learner.start()
+    thread = learner._thread
+    assert thread is not None
+    thread.join(5)  # it ends on its own: the update raised
+    with pytest.raises(RuntimeError, match="the learner failed"):
+        learner.stop()
+    with pytest.raises(ValueError, match="publish_every"):
+        Learner(Broken(), Full(), SnapshotBoard(None), 4, 1, publish_every=0)
