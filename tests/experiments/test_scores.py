@@ -101,3 +101,12 @@ def test_report_shows_the_aggregate_and_its_figures(tmp_path: Path) -> None:
     for name in ("report-claims", "report-aggregate"):
         assert (tmp_path / "out" / f"{name}.png").stat().st_size > 5_000
         assert (tmp_path / "out" / f"{name}.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_a_setting_without_any_run_yet_leaves_the_others_iqm(tmp_path: Path) -> None:
+    root = demo(tmp_path)
+    write_sweep(root, ["rtac", "sac-e", "sac-rtmdp"], ["Pendulum-v1", "Ant-v5"], [0, 1, 2])
+    result = aggregate(read_sweep(root), [])
+    assert result["iqm"]["rtac"]["iqm"] == pytest.approx(1.5)
+    assert result["iqm"]["rtac"]["envs"] == ["Pendulum-v1"]
+    assert "sac-rtmdp" not in result["iqm"]

@@ -123,9 +123,12 @@ def improvement(strata: list[np.ndarray]) -> np.ndarray:
 def aggregate(curves: SweepCurves, pairs: Sequence[tuple[str, str]]) -> dict[str, Any]:
     """IQM of each setting's normalised scores and P(better > worse) for ``pairs``."""
     scores, normalisation = normalised_scores(curves)
-    envs = [e for e in curves.envs if all(e in scores[s] for s in curves.settings)]
+    # Envs where every setting that has runs at all is normalised (a setting without any
+    # finished run yet must not empty the IQM of the others).
+    present = [s for s in curves.settings if any(curves.of(s, e) for e in curves.envs)]
+    envs = [e for e in curves.envs if all(e in scores[s] for s in present)]
     result: dict[str, Any] = {"normalisation": normalisation, "iqm": {}, "improvement": []}
-    for setting in curves.settings:
+    for setting in present:
         strata = [scores[setting][env] for env in envs]
         if strata:
             low, high = stratified_ci(strata, pooled_iqm)
@@ -166,7 +169,12 @@ def aggregate_markdown(aggregate: dict[str, Any]) -> list[str]:
         lines.append(f"| {env} | {random} | {ref} | {n.get('note', '')} |")
     lines += ["", "IQM of normalised final returns (stratified bootstrap 95 % CI):", ""]
     if not aggregate["iqm"]:
-        lines.append("Not available: no env has both R_random and R_ref.")
+        normalised = [e for e, n in aggregate["normalisation"].items() if "note" not in n]
+        lines.append(
+            "Not available: no env has both R_random and R_ref."
+            if not normalised
+            else "Not available: no env where every setting has normalised runs."
+        )
     for setting, entry in aggregate["iqm"].items():
         envs = len(entry["envs"])
         lines.append(f"- {setting}: {entry['iqm']:.2f} {_interval(entry)} over {envs} envs")
