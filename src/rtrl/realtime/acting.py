@@ -1,0 +1,116 @@
+"""Acting and learning at once: the loop's transitions feed the replay buffer and a learner.
+
+:func:`act_and_learn` runs episodes of a :class:`~rtrl.realtime.loop.RealTimeLoop` until
+``steps`` loop steps, writes every transition into the buffer (the loop's thread is its
+only writer) with its ``chosen`` flag (RTAC's late rows, docs/realtime.md), records the
+timing, and lets the learner update:
+
+- ``updates_per_step = k > 0``: ``k`` updates in the caller's thread after each step:
+  deterministic, for the virtual clock (tests, simulation; the control loop waits for them,
+  which only a virtual clock can afford);
+- ``updates_per_step = 0``: the learner runs in its own thread at full speed
+  (:meth:`~rtrl.realtime.learner.Learner.start`) and the loop never waits for it: the wall
+  clock's mode. Its failure stops the acting (checked after every step).
+
+It is the core of training while acting; the run folder, checkpoints and evaluation around
+it belong to the command that uses it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from rtrl.realtime.learner import Learner
+from rtrl.realtime.loop import RealTimeLoop, Step
+from rtrl.realtime.telemetry import Telemetry
+
+
+@dataclass
+class ActingStats:
+    """What :func:`act_and_learn` did."""
+
+    steps: int = 0
+    late: int = 0
+    updates: int = 0
+    returns: list[float] = field(default_factory=list)
+    """Returns of the episodes that ended."""
+    wall_s: float = 0.0
+
+    @property
+    def updates_per_step(self) -> float:
+        """Learner updates per env step."""
+        return self.updates / self.steps if self.steps else 0.0
+
+
+def store(buffer: Any, step: Step) -> None:
+    """Write ``step``'s transition with its ``chosen`` flag (the applied action, as SAC needs)."""
+    buffer.add(
+        step.obs,
+        step.action,
+        step.reward,
+        step.next_obs,
+        step.terminated,
+        step.truncated,
+        extras={"chosen": step.chosen},
+    )
+
+
+def act_and_learn(
+    loop: RealTimeLoop,
+    learner: Learner,
+    buffer: Any,
+    steps: int,
+    telemetry: Telemetry,
+    *,
+    updates_per_step: int = 0,
+    threads: int = 1,
+    seed_of: Callable[[int], int] = lambda episode: episode,
+    on_step: Callable[[Step], None] | None = None,
+) -> ActingStats:
+    """Act for ``steps`` loop steps (whole episodes: the last one ends at ``steps``), storing
+    and learning; episode ``i`` is reset with ``seed_of(i)``.
+
+    Raises:
+        ValueError: ``steps`` < 1 or ``updates_per_step`` < 0.
+        RuntimeError: the learner's thread failed (after the safe action is sent).
+    """
+    if steps < 1 or updates_per_step < 0:
+        raise ValueError(
+            f"need steps >= 1 and updates_per_step >= 0, got {steps}, {updates_per_step}"
+        )
+    stats = ActingStats()
+    updates_before = learner.updates
+    started = time.perf_counter()
+    if updates_per_step == 0:
+        learner.start(threads)
+    try:
+        episode = 0
+        while stats.steps < steps:
+            total = 0.0
+            for step in loop.episode(seed_of(episode)):
+                store(buffer, step)
+                telemetry.record(step)
+                total += step.reward
+                stats.steps += 1
+                stats.late += not step.on_time
+                if updates_per_step:
+                    learner.run(updates_per_step)
+                else:
+                    learner.check()
+                if on_step is not None:
+                    on_step(step)
+                if stats.steps >= steps:
+                    break
+            else:
+                stats.returns.append(total)
+            telemetry.end_episode()
+            episode += 1
+    finally:
+        if updates_per_step == 0:
+            learner.stop()
+        stats.updates = learner.updates - updates_before
+        stats.wall_s = time.perf_counter() - started
+    return stats
