@@ -1,14 +1,15 @@
 """Copy the compact results of one or more sweeps into a folder that can be committed.
 
-    .venv/bin/python scripts/collect_results.py DEST SWEEP_DIR [SWEEP_DIR ...] [--envs ENV ...]
+    .venv/bin/python scripts/collect_results.py DEST SWEEP_DIR [SWEEP_DIR ...]
+        [--envs ENV ...] [--settings LABEL ...]
 
 DEST becomes a sweep folder of its own: a ``sweep.json`` whose settings are the union of
 the sources' (one label must mean one definition) and, per run, ``metrics.csv``,
 ``config.json`` and ``finished.json`` (no checkpoints, no TensorBoard files), so
-``rtrl report DEST`` and ``rtrl plot DEST`` work on it on any machine. ``--envs`` keeps
-those envs only. It then writes ``DEST/report.md`` (with report.json, report.csv,
-report-claims.png, report-aggregate.png) and ``DEST/curves.png`` with ``DEST/final.md``;
-PDFs are dropped. Used for docs/results/ (docs/results/README.md).
+``rtrl report DEST`` and ``rtrl plot DEST`` work on it on any machine. ``--envs`` and
+``--settings`` keep those envs and settings only. It then writes ``DEST/report.md`` (with
+report.json, report.csv, report-claims.png, report-aggregate.png) and ``DEST/curves.png``
+with ``DEST/final.md``; PDFs are dropped. Used for docs/results/ (docs/results/README.md).
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ from pathlib import Path
 KEPT = ("metrics.csv", "config.json", "finished.json")
 
 
-def merged_definition(sources: list[Path], envs: list[str] | None) -> dict:
+def merged_definition(
+    sources: list[Path], envs: list[str] | None, settings: list[str] | None
+) -> dict:
     """The sources' sweep.json merged: settings by label, envs and seeds in first-seen order."""
     merged: dict = {"settings": [], "envs": [], "seeds": [], "runs": {}}
     labels: dict[str, dict] = {}
@@ -39,7 +42,7 @@ def merged_definition(sources: list[Path], envs: list[str] | None) -> dict:
         merged["envs"] += [e for e in data["envs"] if e not in merged["envs"]]
         merged["seeds"] += [s for s in data["seeds"] if s not in merged["seeds"]]
         merged["runs"].update(data.get("runs", {}))
-    merged["settings"] = list(labels.values())
+    merged["settings"] = [v for k, v in labels.items() if not settings or k in settings]
     if envs:
         merged["envs"] = [e for e in merged["envs"] if e in envs]
     names = " + ".join(json.loads((s / "sweep.json").read_text())["name"] for s in sources)
@@ -52,13 +55,17 @@ def main() -> int:
     parser.add_argument("dest", type=Path)
     parser.add_argument("sources", type=Path, nargs="+")
     parser.add_argument("--envs", nargs="+")
+    parser.add_argument("--settings", nargs="+")
     args = parser.parse_args()
-    merged = merged_definition(args.sources, args.envs)
+    merged = merged_definition(args.sources, args.envs, args.settings)
+    kept = {setting["label"] for setting in merged["settings"]}
     args.dest.mkdir(parents=True, exist_ok=True)
     copied = 0
     for source in args.sources:
         for run in sorted(source.glob("*/*/s*")):
             setting, env = run.parent.parent.name, run.parent.name
+            if setting not in kept:
+                continue
             if env not in {e.replace(":", "-").replace("/", "-") for e in merged["envs"]}:
                 continue
             if not (run / "finished.json").is_file():
