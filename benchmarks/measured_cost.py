@@ -59,8 +59,13 @@ def main() -> int:
     parser.add_argument("--cores", type=int, default=32, help="one-thread workers per node")
     args = parser.parse_args()
     measured: dict[tuple[str, str], list[float]] = {}
+    seen: set[bytes] = set()  # a run copied into two result folders counts once
     for sweep in args.sweeps:
         for run in sorted(sweep.glob("*/*/s*")):
+            metrics = (run / "metrics.csv").read_bytes() if (run / "metrics.csv").is_file() else b""
+            if metrics in seen:
+                continue
+            seen.add(metrics)
             found = run_rate(run)
             if found:
                 measured.setdefault(found[:2], []).append(found[2])
