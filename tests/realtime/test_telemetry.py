@@ -33,6 +33,19 @@ def test_quantiles_match_numpy_within_a_bin():
     assert constant.quantile(0.5) == constant.quantile(0.99) == 0.05
 
 
+def test_the_period_is_measured_where_the_world_receives_the_action():
+    from rtrl.realtime.loop import Step, Timing
+
+    telemetry = Telemetry(None)
+    for k, error in enumerate((0.001, 0.003, 0.0)):
+        timing = Timing(0.05 * (k + 1), error, 0.0, 0.0, 0.0, 0, 1)
+        telemetry.record(Step(k, None, None, 0.0, None, False, False, True, True, timing, {}))
+    period = telemetry.summary()["period"]
+    assert period["n"] == 2
+    assert period["max"] == pytest.approx(0.052)
+    assert period["mean"] == pytest.approx(0.05 - 0.0005)
+
+
 def test_telemetry_of_a_virtual_run_is_exact(tmp_path):
     clock = VirtualClock()
     loop = RealTimeLoop(

@@ -10,8 +10,9 @@
 - writes ``FOLDER/summary.json`` on :meth:`Telemetry.close` (and :meth:`summary` gives
   it): steps, late steps and their share, and per quantity ``median, p99, max, mean, n``.
 
-``period`` is the time between two boundaries; ``boundary_error`` is taken as its absolute
-value for the summary (the world's receipt time minus the boundary).
+``period`` is the time between the world's receipts of two consecutive actions (what the
+world sees); ``boundary_error`` (the receipt time minus the scheduled boundary) is taken as
+its absolute value for the summary.
 """
 
 from __future__ import annotations
@@ -94,8 +95,9 @@ class Telemetry:
     def record(self, step: Step) -> dict[str, float]:
         """Count ``step``; return its row's quantities (for ``info``)."""
         t = step.timing
-        period = math.nan if self._previous is None else t.boundary - self._previous
-        self._previous = t.boundary
+        received = t.boundary + t.boundary_error  # when the world got the action
+        period = math.nan if self._previous is None else received - self._previous
+        self._previous = received
         values = {
             "period": period,
             "boundary_error": t.boundary_error,
