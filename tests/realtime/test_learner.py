@@ -20,6 +20,7 @@ from rtrl.realtime import (
     VirtualClock,
     WallClock,
 )
+from rtrl.realtime.acting import store
 from rtrl.realtime.learner import Learner, SnapshotBoard, SnapshotPolicy
 
 TINY = RTACConfig(hidden_sizes=(16, 16), batch_size=8)
@@ -40,18 +41,6 @@ def setup(clock, compute=None):
     world = SteppedWorld(make_env(EnvConfig("Pendulum-v1", real_time=False)), clock)
     loop = RealTimeLoop(world, actor, clock, LoopConfig(dt=0.05))
     return agent, buffer, board, loop
-
-
-def store(buffer, step):
-    buffer.add(
-        step.obs,
-        step.action,
-        step.reward,
-        step.next_obs,
-        step.terminated,
-        step.truncated,
-        extras={"chosen": step.chosen},
-    )
 
 
 def test_snapshots_swap_between_steps_and_each_step_records_its_version():
