@@ -1,5 +1,6 @@
 """Layering (docs/design.md): rtrl.training never imports rtrl.realtime, and rtrl.realtime
-uses only the public pieces of rtrl.training (run folder, metrics, checkpoints, evaluation)."""
+uses only the public pieces of rtrl.training (run folder, metrics, checkpoints, evaluation,
+the run spec, curves, progress), never the turn-based loop's internals."""
 
 from __future__ import annotations
 
@@ -17,7 +18,12 @@ PUBLIC_TRAINING = {
     "rtrl.training.evaluation",
     "rtrl.training.evaluate_run",
     "rtrl.training.config",
+    "rtrl.training.spec",  # the run's description (RunSpec, AGENTS)
+    "rtrl.training.plot",  # curve.png
+    "rtrl.training.progress",  # the progress bar
+    "rtrl.training.threads",  # single-threaded numpy on the acting path
 }
+# Not public: rtrl.training.loop, .state and .episode, the turn-based loop's own machinery.
 
 
 def imported(folder: Path) -> dict[str, set[str]]:

@@ -121,3 +121,47 @@ def test_a_failing_learner_is_reported():
         learner.stop()
     with pytest.raises(ValueError, match="publish_every"):
         Learner(Broken(), Full(), SnapshotBoard(None), 4, 1, publish_every=0)
+
+
+class Constant:
+    def __init__(self, value):
+        self.value = value
+
+    def act(self, obs, deterministic=False):
+        return np.array([self.value], np.float32)
+
+
+def test_the_policy_acts_with_the_snapshot_whose_version_it_reported():
+    board = SnapshotBoard(Constant(0.0))
+    policy = SnapshotPolicy(board)
+    assert policy.version() == 0
+    board.publish(Constant(1.0))  # published between the version read and the computation
+    assert policy(None)[0] == 0.0  # the reported snapshot, not the newer one
+    assert policy.version() == 1
+    assert policy(None)[0] == 1.0
+    board.publish(Constant(2.0))
+    assert policy(None)[0] == 2.0  # without a version read: the newest
+
+
+def test_budget_caps_updates_and_metrics_are_summed_as_floats():
+    rt_env = make_env(EnvConfig("Pendulum-v1", max_episode_steps=50))
+    agent = RTAC.from_env(RTACConfig(hidden_sizes=(8, 8), batch_size=4), rt_env, seed=0)
+    buffer = ReplayBuffer(rt_env.observation_space, rt_env.action_space, 100, seed=0)
+    obs, _ = rt_env.reset(seed=0)
+    for _ in range(20):
+        nxt, r, term, trunc, _ = rt_env.step(rt_env.action_space.sample())
+        buffer.add(obs, rt_env.action_space.sample(), float(r), nxt, term, trunc)
+        obs = nxt
+    allowed = [2.5]
+    learner = Learner(agent, buffer, SnapshotBoard(agent.numpy_policy()), 4, 10,
+                      budget=lambda: allowed[0])  # fmt: skip
+    assert learner.run(10) == 3  # updates while fewer than 2.5 are done
+    allowed[0] = 5
+    assert learner.run(10) == 2
+    sums, count = learner.take_metrics()
+    assert count == 5
+    assert all(isinstance(v, float) and np.isfinite(v) for v in sums.values())
+    assert learner.take_metrics() == ({}, 0)
+    assert learner.finite()
+    learner._sums["train/loss_critic"] = float("nan")
+    assert not learner.finite()

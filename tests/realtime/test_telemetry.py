@@ -79,3 +79,20 @@ def test_telemetry_of_a_virtual_run_is_exact(tmp_path):
     saved = json.loads((tmp_path / "realtime" / "0" / "summary.json").read_text())
     assert saved["late_steps"] == 3
     assert "late 3 (42.86 %)" in format_summary(summary)
+
+
+def test_timing_plot_needs_steps(tmp_path):
+    from rtrl.realtime.plot import plot_timing, read_steps
+
+    assert plot_timing(tmp_path) is None  # no steps.csv
+    Telemetry(tmp_path).close()
+    assert plot_timing(tmp_path) is None  # a header only
+    (tmp_path / "steps.csv").write_text(
+        "index,boundary,period,boundary_error,obs_age,compute_s,lateness,on_time,version,"
+        "ticks,reward\n0,0.05,,0.0001,0.0,0.002,0.0,1,3,1,-1.0\n1,0.1,0.05,0.0002,0.0,,,0,-1,1,-1.0\n"
+    )
+    columns = read_steps(tmp_path / "steps.csv")
+    assert np.isnan(columns["period"][0])
+    assert columns["version"].tolist() == [3.0, -1.0]
+    assert plot_timing(tmp_path) == tmp_path / "timing.png"
+    assert (tmp_path / "timing.png").stat().st_size > 0

@@ -23,7 +23,8 @@ action again, safe sends --safe-action, wait stretches the step (a stepped world
 --clock wall: the policy computes in a thread and the env is a simulator ticking every
 --dt on its own (--world moving, the default there). --clock virtual: instant and
 deterministic, the policy's compute time is --compute-ms, the env is stepped by the loop
-(--world stepped). Per-step timing goes to RUN_DIR/realtime/<n>/steps.csv and summary.json.
+(--world stepped). Per-step timing goes to RUN_DIR/realtime/<n>/steps.csv, summary.json
+and timing.png.
 A policy trained in the turn-based setting (--no-real-time) runs with a warning: it ignores
 the action that is being applied, so it acts one step late."""
 
@@ -36,42 +37,7 @@ def add_parser(commands: Any) -> None:
         formatter_class=RawDescriptionHelpFormatter,
     )
     parser.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a folder of rtrl train")
-    parser.add_argument("--dt", type=float, required=True, metavar="S", help="seconds per step")
-    parser.add_argument(
-        "--clock",
-        choices=("wall", "virtual"),
-        default="wall",
-        help="wall (real time) or virtual (modelled) [default: wall]",
-    )
-    parser.add_argument(
-        "--world",
-        choices=("moving", "stepped"),
-        default=None,
-        help="moving (ticks on its own) or stepped [default: moving on the "
-        "wall clock, stepped on the virtual one]",
-    )
-    parser.add_argument(
-        "--late",
-        choices=("repeat", "safe", "wait"),
-        default="repeat",
-        help="what a late step sends [default: repeat]",
-    )
-    parser.add_argument(
-        "--safe-action",
-        type=float,
-        nargs="+",
-        default=None,
-        metavar="A",
-        help="the safe action (the agent's [-1, 1] scale), sent by --late safe "
-        "and on every exit by error or Ctrl-C",
-    )
-    parser.add_argument(
-        "--compute-ms",
-        type=float,
-        default=0.0,
-        metavar="MS",
-        help="modelled compute time per action, --clock virtual [default: 0]",
-    )
+    add_clock_flags(parser, training=False)
     parser.add_argument(
         "--episodes", type=int, default=1, metavar="N", help="episodes to run [default: 1]"
     )
@@ -84,6 +50,63 @@ def add_parser(commands: Any) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.set_defaults(run=run)
+
+
+def add_clock_flags(group: Any, *, training: bool) -> None:
+    """The loop's flags, shared by ``rtrl run`` and ``rtrl train --clock`` (whose defaults
+    are None, so that a given flag can be told from a default)."""
+
+    def default(value: Any) -> Any:
+        return None if training else value
+
+    group.add_argument(
+        "--dt",
+        type=float,
+        required=not training,
+        default=None,
+        metavar="S",
+        help="seconds per loop step" + (" (needed with --clock)" if training else ""),
+    )
+    group.add_argument(
+        "--clock",
+        choices=("wall", "virtual"),
+        default=default("wall"),
+        help=(
+            "train against a clock: wall (real time, the env ticks on its own) or virtual "
+            "(instant, deterministic) [default: none, the turn-based training loop]"
+            if training
+            else "wall (real time) or virtual (modelled) [default: wall]"
+        ),
+    )
+    group.add_argument(
+        "--world",
+        choices=("moving", "stepped"),
+        default=None,
+        help="moving (ticks on its own) or stepped [default: moving on the "
+        "wall clock, stepped on the virtual one]",
+    )
+    group.add_argument(
+        "--late",
+        choices=("repeat", "safe", "wait"),
+        default=default("repeat"),
+        help="what a late step sends [default: repeat]",
+    )
+    group.add_argument(
+        "--safe-action",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="A",
+        help="the safe action (the agent's [-1, 1] scale), sent by --late safe "
+        "and on every exit by error or Ctrl-C",
+    )
+    group.add_argument(
+        "--compute-ms",
+        type=float,
+        default=default(0.0),
+        metavar="MS",
+        help="modelled compute time per action, --clock virtual [default: 0]",
+    )
 
 
 def check(args: argparse.Namespace) -> None:
@@ -108,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
 
     from rtrl.envs import make_env
     from rtrl.realtime.loop import LoopConfig
+    from rtrl.realtime.plot import plot_timing
     from rtrl.realtime.session import build_loop, next_folder, run_episodes
     from rtrl.realtime.telemetry import Telemetry, format_summary
     from rtrl.training.evaluate_run import load_run_agent
@@ -139,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
     loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)
+    plot_timing(folder)
     summary = telemetry.summary()
     returns = [e.ret for e in results]
     if args.json:
@@ -161,5 +186,5 @@ def run(args: argparse.Namespace) -> int:
         f"{len(returns)} episode{'s' * (len(returns) > 1)}"
     )
     print(format_summary(summary))
-    print(f"per-step timing: {folder}/steps.csv")
+    print(f"per-step timing: {folder}/steps.csv, timing.png")
     return 0

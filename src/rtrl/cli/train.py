@@ -1,5 +1,7 @@
-"""``rtrl train {sac,rtac} [--preset NAME] [--env ID] [--steps N] ...`` and
-``rtrl train --resume RUN_DIR [--steps N] [--threads N] [--device DEVICE]``."""
+"""``rtrl train {sac,rtac} [--preset NAME] [--env ID] [--steps N] ...``,
+``rtrl train --resume RUN_DIR [--steps N] [--threads N] [--device DEVICE]`` and, against a
+clock, ``rtrl train AGENT --clock wall|virtual --dt S [--late RULE] ...``
+(:mod:`rtrl.realtime.live`)."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from rtrl.cli.errors import UserError
 from rtrl.cli.evaluate import episodes
 from rtrl.cli.options import add_config_flags, explicit_fields, with_flag_names
 from rtrl.cli.parser import RawDescriptionHelpFormatter
+from rtrl.cli.run import add_clock_flags
 from rtrl.envs import EnvConfig
 from rtrl.experiments import PRESETS
 from rtrl.training import TrainConfig
@@ -23,6 +26,11 @@ The run folder (--out, default runs/<agent>-<env>[-<tags>]-s<seed>) holds config
 metrics.csv, TensorBoard events, curve.png and checkpoint/. Running the same command
 again resumes from the last checkpoint; a larger --steps extends a finished run.
 rtrl train --resume RUN_DIR continues a run from its config.json.
+
+--clock wall --dt S trains while acting on a simulator that ticks every S seconds on its
+own, the learner in a thread beside the loop (docs/realtime.md): --steps counts loop
+steps; evaluations and checkpoints happen at episode ends; resuming starts a new episode
+and is not bit-exact. The default folder gets a -wall (or -virtual) tag.
 
 presets (--preset NAME; explicit flags override):
 """
@@ -85,6 +93,18 @@ def add_parser(commands: Any) -> None:
                 "--device and --progress may be given, other flags need --force (which "
                 "applies them over the stored config) [default: none]"
             ),
+        )
+        clock_group = sub.add_argument_group(
+            "real time (train while acting against a clock, docs/realtime.md)"
+        )
+        add_clock_flags(clock_group, training=True)
+        clock_group.add_argument(
+            "--max-updates-per-step",
+            type=float,
+            default=None,
+            metavar="R",
+            help="wall clock: at most R learner updates per loop step on average "
+            "[default: none, the learner runs at full speed]",
         )
         titles = {**TITLES, "agent": TITLES["agent"].format(name=config_class.__name__)}
         owners = add_config_flags(
@@ -175,21 +195,114 @@ def warn_about(train: TrainConfig) -> None:
         )
 
 
+#: The flags of training against a clock (argparse names).
+CLOCK_FLAGS = ("clock", "dt", "world", "late", "safe_action", "compute_ms", "max_updates_per_step")
+
+
+def live_config(args: argparse.Namespace, spec: Any) -> Any:
+    """The :class:`~rtrl.realtime.live.LiveConfig` of the command line, the one stored by a
+    resumed live run, or None (the turn-based training loop)."""
+    from rtrl.realtime.live import LiveConfig, read_live_config
+
+    given = [name for name in CLOCK_FLAGS if getattr(args, name, None) is not None]
+    if args.resume is not None:
+        if given:
+            raise UserError(
+                f"--resume continues {str(args.resume)!r} with its own clock settings "
+                f"(realtime.json): drop --{given[0].replace('_', '-')}"
+            )
+        return read_live_config(args.resume)
+    if not given:
+        if read_live_config(spec.run_dir) is not None:
+            raise UserError(
+                f"{str(spec.run_dir)!r} holds a run trained against a clock: give its --clock "
+                f"flags again, or rtrl train --resume {spec.run_dir}"
+            )
+        return None
+    if args.clock is None:
+        raise UserError(f"--{given[0].replace('_', '-')} needs --clock wall or --clock virtual")
+    if args.dt is None:
+        raise UserError("--clock needs --dt S, the seconds per loop step")
+    if args.clock == "wall" and "updates_per_step" in explicit_fields(args, args.owners, "train"):
+        raise UserError(
+            "--updates-per-step sets the updates after each step on the virtual clock; on the "
+            "wall clock the learner runs at full speed or --max-updates-per-step R"
+        )
+    try:
+        return LiveConfig(
+            dt=args.dt,
+            clock=args.clock,
+            world=args.world,
+            late=args.late or "repeat",
+            safe_action=None if args.safe_action is None else tuple(args.safe_action),
+            compute_ms=args.compute_ms or 0.0,
+            max_updates_per_step=args.max_updates_per_step,
+        )
+    except ValueError as error:
+        raise UserError(str(error)) from None
+
+
+def with_clock_tag(spec: Any, clock: str) -> Any:
+    """``spec`` with the default folder tagged ``-<clock>`` (``runs/rtac-Pendulum-v1-wall-s0``)."""
+    if spec.train.out is not None:
+        return spec
+    stem, seed = spec.run_dir.name.rsplit("-s", 1)
+    out = str(spec.run_dir.with_name(f"{stem}-{clock}-s{seed}"))
+    return dataclasses.replace(spec, train=dataclasses.replace(spec.train, out=out))
+
+
+def print_outcome(result: Any, where: str = "") -> bool:
+    """Print that the run had already finished (and return True) or its last evaluation."""
+    if result.status == "already finished":
+        print(f"run {result.run_dir} already finished at {result.step} steps (nothing to do)")
+        return True
+    if result.last_eval is not None:
+        ev = result.last_eval
+        print(
+            f"step {ev['step']}: eval return {ev['return_mean']:.1f} ± {ev['return_std']:.1f} "
+            f"over {episodes(ev['episodes'])}{where}"
+        )
+    return False
+
+
+def run_live(spec: Any, live: Any) -> int:
+    """Train against the clock and print the outcome."""
+    from rtrl.realtime.live import LiveDiverged, LiveFailed, LiveStopped, train_live
+    from rtrl.realtime.telemetry import format_summary
+
+    try:
+        result = train_live(spec, live)
+    except LiveStopped as stopped:
+        raise UserError(str(stopped), status=130, label="") from None
+    except LiveDiverged as error:  # as the turn-based loop's TrainingDiverged
+        raise UserError(str(error), status=3) from None
+    except LiveFailed as error:
+        raise UserError(str(error), status=1) from None
+    if print_outcome(result, " (stepped RealTimeMDP copy)"):
+        return 0
+    print(
+        f"learner: {result.updates} updates, {result.updates_per_s:.1f} updates/s, "
+        f"{result.updates_per_step:.2f} per loop step"
+    )
+    if result.timing is not None:
+        print(format_summary(result.timing))
+    print(f"metrics: {result.run_dir}/metrics.csv")
+    print(f"curve:   {result.run_dir}/curve.png")
+    print(f"timing:  {result.timing_folder}/steps.csv, timing.png")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from rtrl.training.loop import train
 
     spec = resolve(args)
     warn_about(spec.train)
+    live = live_config(args, spec)
+    if live is not None:
+        return run_live(with_clock_tag(spec, live.clock) if args.resume is None else spec, live)
     result = train(spec)
-    if result.status == "already finished":
-        print(f"run {result.run_dir} already finished at {result.step} steps (nothing to do)")
+    if print_outcome(result):
         return 0
-    if result.last_eval is not None:
-        ev = result.last_eval
-        print(
-            f"step {ev['step']}: eval return {ev['return_mean']:.1f} ± {ev['return_std']:.1f} "
-            f"over {episodes(ev['episodes'])}"
-        )
     print(f"metrics: {result.run_dir}/metrics.csv")
     print(f"curve:   {result.run_dir}/curve.png")
     if result.status == "interrupted":

@@ -69,9 +69,14 @@ def act_and_learn(
     threads: int = 1,
     seed_of: Callable[[int], int] = lambda episode: episode,
     on_step: Callable[[Step], None] | None = None,
+    on_episode: Callable[[int, float, int], None] | None = None,
+    first_episode: int = 0,
 ) -> ActingStats:
     """Act for ``steps`` loop steps (whole episodes: the last one ends at ``steps``), storing
-    and learning; episode ``i`` is reset with ``seed_of(i)``.
+    and learning; episodes are numbered from ``first_episode``, episode ``i`` is reset with
+    ``seed_of(i)``. ``on_step(step)`` is called after each step is stored, and
+    ``on_episode(i, return, length)`` after each episode that ended by itself (the world
+    waits for the next reset then: checkpoints and evaluations go there).
 
     Raises:
         ValueError: ``steps`` < 1 or ``updates_per_step`` < 0.
@@ -87,13 +92,13 @@ def act_and_learn(
     if updates_per_step == 0:
         learner.start(threads)
     try:
-        episode = 0
+        episode = first_episode
         while stats.steps < steps:
-            total = 0.0
+            total, length = 0.0, 0
             for step in loop.episode(seed_of(episode)):
                 store(buffer, step)
                 telemetry.record(step)
-                total += step.reward
+                total, length = total + step.reward, length + 1
                 stats.steps += 1
                 stats.late += not step.on_time
                 if updates_per_step:
@@ -106,7 +111,9 @@ def act_and_learn(
                     break
             else:
                 stats.returns.append(total)
-            telemetry.end_episode()
+                telemetry.end_episode()
+                if on_episode is not None:
+                    on_episode(episode, total, length)
             episode += 1
     finally:
         if updates_per_step == 0:

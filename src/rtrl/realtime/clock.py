@@ -8,6 +8,7 @@ virtual time and a robot in wall time (docs/realtime.md, "Two clocks").
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 
@@ -21,8 +22,9 @@ class Clock(Protocol):
         """Seconds since the clock's origin."""
         ...
 
-    def wait_until(self, t: float) -> float:
-        """Block until ``now() ≥ t`` (at once if it already is); return ``now()``."""
+    def wait_until(self, t: float, warm: Callable[[], object] | None = None) -> float:
+        """Block until ``now() ≥ t`` (at once if it already is); return ``now()``.
+        ``warm``, if given, may be called while waiting (its result is ignored)."""
         ...
 
 
@@ -44,8 +46,8 @@ class VirtualClock:
         """The modelled time."""
         return self._t
 
-    def wait_until(self, t: float) -> float:
-        """Move time forward to ``t`` (never backward)."""
+    def wait_until(self, t: float, warm: Callable[[], object] | None = None) -> float:
+        """Move time forward to ``t`` (never backward); ``warm`` is not called."""
         self._t = max(self._t, float(t))
         return self._t
 
@@ -55,8 +57,14 @@ class WallClock:
 
     ``time.sleep`` overshoots by up to a scheduler tick (tens of µs on an idle Linux, ms
     elsewhere), so the last ``spin_s`` (default 1 ms) is a busy wait on
-    ``time.perf_counter`` that yields (``time.sleep(0)``) on every turn, so the actor's and
-    the world's threads keep running; it costs one core for ``spin_s`` per step.
+    ``time.perf_counter``; it costs one core for ``spin_s`` per step. Each turn calls
+    ``warm`` (the loop rehearses its boundary work there: after a sleep its code and data
+    are out of the caches, and on the development VM that made it 60x slower, 0.3 ms).
+    The spin does not yield: ``time.sleep(0)`` is a system call after which the host may
+    run something else, which on the VM made the spin's p99 error 0.2 ms (max 3.8 ms)
+    instead of 2.5 µs. Another thread waiting for the GIL gets it after the interpreter's
+    switch interval (``sys.getswitchinterval()``, 5 ms), so a policy thread still computing
+    in the spin's last millisecond is held back until the boundary.
     """
 
     virtual = False
@@ -71,11 +79,12 @@ class WallClock:
         """Seconds since this clock was made (``time.perf_counter``: monotonic)."""
         return time.perf_counter() - self._origin
 
-    def wait_until(self, t: float) -> float:
-        """Sleep until ``spin_s`` before ``t``, then spin."""
+    def wait_until(self, t: float, warm: Callable[[], object] | None = None) -> float:
+        """Sleep until ``spin_s`` before ``t``, then spin, calling ``warm`` on each turn."""
         remaining = t - self.now()
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
         while (now := self.now()) < t:
-            time.sleep(0)  # releases the GIL: the actor and world threads run meanwhile
+            if warm is not None:
+                warm()
         return now

@@ -13,12 +13,16 @@
   clock); :meth:`Learner.start` runs it at full speed in a thread of its own until
   :meth:`Learner.stop`, setting torch's thread count (process-wide) to one unless told
   otherwise. Nothing here takes a lock that
-  the acting loop waits on.
+  the acting loop waits on. ``budget`` caps the pace: the learner waits while it has done
+  ``budget()`` updates (``rtrl train --max-updates-per-step``); each metric is summed
+  until :meth:`Learner.take_metrics` takes the sums (for the log rows).
 """
 
 from __future__ import annotations
 
+import math
 import threading
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -35,8 +39,8 @@ class Snapshot(NamedTuple):
 class SnapshotBoard:
     """The newest snapshot; readers take :attr:`latest`, the learner calls :meth:`publish`."""
 
-    def __init__(self, policy: Any) -> None:
-        self.latest = Snapshot(0, policy)
+    def __init__(self, policy: Any, version: int = 0) -> None:
+        self.latest = Snapshot(version, policy)
 
     def publish(self, policy: Any) -> int:
         """Make ``policy`` the newest snapshot; its version is one more than the last."""
@@ -50,14 +54,23 @@ class SnapshotPolicy:
     def __init__(self, board: SnapshotBoard, deterministic: bool = False) -> None:
         self.board, self.deterministic = board, deterministic
         self._current = board.latest
+        self._next: Snapshot | None = None
+
+    def take(self) -> Snapshot:
+        """The snapshot the next computation uses: the one :meth:`version` reported, if it
+        was called since the last computation, else the newest."""
+        snapshot, self._next = self._next or self.board.latest, None
+        return snapshot
 
     def __call__(self, obs: Any) -> np.ndarray:
-        self._current = self.board.latest
+        self._current = self.take()
         return self._current.policy.act(obs, self.deterministic)
 
     def version(self) -> int:
-        """The version the next computation will use (read before ``__call__``)."""
-        return self.board.latest.version
+        """The version the next computation will use (read before ``__call__``, which then
+        acts with that very snapshot even if a newer one is published in between)."""
+        self._next = self.board.latest
+        return self._next.version
 
 
 class Learner:
@@ -71,6 +84,7 @@ class Learner:
         start_training: no update before the buffer holds this many transitions.
         publish_every: updates between two snapshots.
         seed: seed of each snapshot's own noise generator (stochastic actions).
+        budget: the most updates allowed so far (called before each update; None: no cap).
     """
 
     def __init__(
@@ -82,26 +96,37 @@ class Learner:
         start_training: int,
         publish_every: int = 1,
         seed: int = 0,
+        budget: Callable[[], float] | None = None,
     ) -> None:
         if publish_every < 1:
             raise ValueError(f"publish_every must be >= 1, got {publish_every!r}")
         self.agent, self.buffer, self.board = agent, buffer, board
         self.batch_size, self.start_training = batch_size, start_training
-        self.publish_every, self.seed = publish_every, seed
+        self.publish_every, self.seed, self.budget = publish_every, seed, budget
         self.updates = 0
+        self._sums: dict[str, float] = {}
+        self._count = 0
+        self._metrics_lock = threading.Lock()  # held for a few additions, never by the loop
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def ready(self) -> bool:
-        """The buffer holds enough transitions to train."""
-        return len(self.buffer) >= max(self.start_training, 1)
+        """The buffer holds enough transitions to train, and the budget allows an update."""
+        if len(self.buffer) < max(self.start_training, 1):
+            return False
+        return self.budget is None or self.updates < self.budget()
 
     def run(self, n: int) -> int:
-        """Up to ``n`` updates now (none before :meth:`ready`); returns how many were done."""
+        """Up to ``n`` updates now (none unless :meth:`ready`); returns how many were done."""
         done = 0
         while done < n and self.ready():
-            self.agent.update(self.buffer.sample(self.batch_size))
+            metrics = self.agent.update(self.buffer.sample(self.batch_size))
+            values = {key: float(value) for key, value in metrics.items()}  # syncs here
+            with self._metrics_lock:
+                for key, value in values.items():
+                    self._sums[key] = self._sums.get(key, 0.0) + value
+                self._count += 1
             self.updates += 1
             done += 1
             if self.updates % self.publish_every == 0:
@@ -129,6 +154,24 @@ class Learner:
             target=self._loop, args=(threads,), name="rtrl-learner", daemon=True
         )
         self._thread.start()
+
+    def take_metrics(self) -> tuple[dict[str, float], int]:
+        """The sums of each metric over the updates since the last call, and their count."""
+        with self._metrics_lock:
+            sums, count = self._sums, self._count
+            self._sums, self._count = {}, 0
+        return sums, count
+
+    def finite(self) -> bool:
+        """Every metric since the last :meth:`take_metrics` is finite (sums propagate NaN
+        and inf); the sums are kept."""
+        with self._metrics_lock:
+            return all(math.isfinite(v) for v in self._sums.values())
+
+    @property
+    def running(self) -> bool:
+        """The learner's thread is running (between :meth:`start` and :meth:`stop`)."""
+        return self._thread is not None
 
     def check(self) -> None:
         """Raise RuntimeError if the learner's thread failed."""

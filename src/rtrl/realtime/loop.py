@@ -193,7 +193,14 @@ class RealTimeLoop:
         index = 0
         while True:
             due = boundary + dt
-            self.clock.wait_until(due)
+
+            def rehearse(index: int = index, due: float = due, applied: Any = applied) -> None:
+                """The boundary's own work, results dropped: keeps its code and data in the
+                caches while the clock spins (after a sleep they are cold: 60x slower)."""
+                self.actor.collect(index, due)
+                chosen_action(self.action_space, applied)
+
+            self.clock.wait_until(due, rehearse)
             decision = self.actor.collect(index, due)
             on_time, lateness, boundary = decision is not None, 0.0, due
             if decision is None:

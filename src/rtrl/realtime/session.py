@@ -41,26 +41,45 @@ def build_loop(
     clock_name: ClockName = "wall",
     world_name: WorldName | None = None,
     compute_s: float | Callable[[], float] = 0.0,
+    version: Callable[[], int] | None = None,
+    world: Callable[[Clock], World] | None = None,
 ) -> RealTimeLoop:
     """The loop for ``env`` and ``policy``.
 
     Args:
         clock_name: ``wall`` (the policy computes in a thread) or ``virtual`` (its compute
             time is ``compute_s``, modelled).
+        version: the weight snapshot the policy acts with (recorded per step; default 0).
+        world: makes the world from the loop's clock instead (your own system: its spaces
+            must be ``env``'s, which then only describes it); ``world_name`` is ignored.
         world_name: ``moving`` (the env ticks every ``config.dt`` on its own) or
             ``stepped``; default: ``moving`` on the wall clock, ``stepped`` on the virtual one.
     """
     clock: Clock = WallClock() if clock_name == "wall" else VirtualClock()
     world_name = world_name or ("moving" if clock_name == "wall" else "stepped")
-    world: World
-    if world_name == "moving":
+    made: World
+    if world is not None:
+        made = world(clock)
+        for name in ("observation_space", "action_space"):
+            if getattr(made, name) != getattr(env, name):
+                made.close()
+                raise ValueError(
+                    f"the world's {name} {getattr(made, name)} is not the env's "
+                    f"{getattr(env, name)}"
+                )
+    elif world_name == "moving":
         initial = RealTimeLoop.default_initial_action(env.action_space, config)
-        world = SelfMovingWorld(env, config.dt, clock, initial)
+        made = SelfMovingWorld(env, config.dt, clock, initial)
     else:
-        world = SteppedWorld(env, clock)
-    config.check(world)
-    actor = ThreadActor(policy, clock) if clock_name == "wall" else VirtualActor(policy, compute_s)
-    return RealTimeLoop(world, actor, clock, config)
+        made = SteppedWorld(env, clock)
+    config.check(made)
+    version = version or (lambda: 0)
+    actor: ThreadActor | VirtualActor
+    if clock_name == "wall":
+        actor = ThreadActor(policy, clock, version)
+    else:
+        actor = VirtualActor(policy, compute_s, version)
+    return RealTimeLoop(made, actor, clock, config)
 
 
 def next_folder(run_dir: Path) -> Path:

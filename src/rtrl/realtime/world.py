@@ -164,16 +164,20 @@ class SelfMovingWorld:
         return self._state["terminated"] or self._state["truncated"]
 
     def _catch_up(self, until: float) -> None:
-        """Virtual clock: run the ticks due at or before ``until``."""
-        while not self._done() and self._origin + (self._ticks + 1) * self.dt <= until:
+        """Virtual clock: run the ticks due at or before ``until`` (within 1 ns: the loop's
+        boundaries are sums of ``dt``, the ticks products, which round differently)."""
+        while not self._done() and self._origin + (self._ticks + 1) * self.dt <= until + 1e-9:
             self._tick()
 
     def _run(self) -> None:
-        """Wall clock: tick at origin + n·dt until the episode ends or stop is set."""
+        """Wall clock: tick ``n`` at origin + (n - 1/2)·dt, the origin being the first send,
+        until the episode ends or stop is set. A plain sleep is precise enough half a period
+        away from the boundaries, and spins for nothing."""
         try:
             while not self._stop.is_set():
-                due = self._origin + (self._ticks + 1) * self.dt
-                if self.clock.wait_until(due) - due > self.dt:
+                due = self._origin + (self._ticks + 0.5) * self.dt
+                self._stop.wait(max(due - self.clock.now(), 0.0))
+                if self.clock.now() - due > self.dt:
                     self.overruns += 1
                 with self._lock:
                     if self._stop.is_set() or self._done():
@@ -203,11 +207,14 @@ class SelfMovingWorld:
             terminated=False,
             truncated=False,
         )
-        if not self.clock.virtual:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="rtrl-world", daemon=True)
-            self._thread.start()
         return self.read()
+
+    def _start_thread(self) -> None:
+        """Wall clock, at the first send of an episode: the ticks start."""
+        self._origin = self.received_at
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="rtrl-world", daemon=True)
+        self._thread.start()
 
     def _raise_error(self) -> None:
         if self._error is not None:
@@ -222,6 +229,8 @@ class SelfMovingWorld:
                 self._raise_error()
             finally:  # held even when the world failed (a safe action)
                 self._action = action
+            if not self.clock.virtual and self._thread is None and not self._done():
+                self._start_thread()
 
     @property
     def applied(self) -> Any:

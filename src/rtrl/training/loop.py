@@ -25,7 +25,6 @@ result, see :mod:`.threads`).
 from __future__ import annotations
 
 import contextlib
-import json
 import signal
 import time
 from dataclasses import dataclass
@@ -166,7 +165,7 @@ class Trainer:
 
     def run(self) -> RunResult:
         self._check_stored_config()
-        finished = self._finished_steps()
+        finished = self.run_dir.finished_steps()
         if finished is not None and finished >= self.config.steps:
             return RunResult(str(self.run_dir.root), finished, "already finished", None)
         self.run_dir.finished.unlink(missing_ok=True)
@@ -189,11 +188,6 @@ class Trainer:
         if status == "finished":
             write_json_atomic(self.run_dir.finished, {"steps": self.state.step})
         return RunResult(str(self.run_dir.root), self.state.step, status, self.last_eval)
-
-    def _finished_steps(self) -> int | None:
-        if not self.run_dir.finished.exists():
-            return None
-        return int(json.loads(self.run_dir.finished.read_text())["steps"])
 
     def _restore(self) -> None:
         checkpoint = latest_checkpoint(self.run_dir.checkpoint)

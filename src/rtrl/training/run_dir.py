@@ -102,6 +102,12 @@ class RunDir:
     def finished(self) -> Path:
         return self.root / "finished.json"
 
+    def finished_steps(self) -> int | None:
+        """The steps of a finished run (``finished.json``), None while it is not finished."""
+        if not self.finished.exists():
+            return None
+        return int(json.loads(self.finished.read_text())["steps"])
+
     def create(self) -> None:
         """Create the folder, failing with one line if it cannot be written."""
         try:

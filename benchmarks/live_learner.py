@@ -1,0 +1,150 @@
+"""Thread or process for the learner beside the wall-clock loop? The loop's timing and the
+learner's speed, side by side in one run.
+
+The acting loop (Pendulum-v1 ticking every ``--dt`` on its own, the numpy policy of the
+paper's RTAC, 2 x 256) runs ``--steps`` steps in each case, in interleaved rounds:
+
+- ``alone``: no learner;
+- ``thread-<ms>``: the learner (RTAC updates at full speed on a filled buffer, one torch
+  thread) in a thread of the same process, with the interpreter's switch interval set to
+  ``<ms>`` ms (CPython's default is 5 ms: how long a thread waiting for the GIL waits
+  before it asks the holder to drop it);
+- ``process``: the same updates in another process (what a process learner would do to
+  the loop's timing: the cores are shared, the GIL is not).
+
+Per case: late steps, the median and p99 of |boundary error| and of the policy's compute
+time, the mean period, and the learner's updates/s.
+
+    python benchmarks/live_learner.py [--steps 1000] [--dt 0.02] [--rounds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import statistics
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from rtrl.agents import RTAC, RTACConfig
+from rtrl.buffers import ReplayBuffer
+from rtrl.envs import EnvConfig, make_env
+from rtrl.realtime.learner import Learner, SnapshotBoard, SnapshotPolicy
+from rtrl.realtime.loop import LoopConfig
+from rtrl.realtime.session import build_loop
+from rtrl.realtime.telemetry import Telemetry
+
+
+def filled_learner(seed: int = 0) -> Learner:
+    """An RTAC learner on a buffer of 5 000 random Pendulum RTMDP transitions."""
+    env = make_env(EnvConfig("Pendulum-v1"))
+    agent = RTAC.from_env(RTACConfig(), env, seed=seed)
+    buffer = ReplayBuffer(env.observation_space, env.action_space, 5000, seed=seed)
+    rng = np.random.default_rng(seed)
+    obs_dim = env.observation_space.shape[0]
+    for _ in range(5000):
+        x, y = rng.normal(size=obs_dim), rng.normal(size=obs_dim)
+        buffer.add(x, rng.uniform(-1, 1, 1), float(rng.normal()), y, False, False)
+    return Learner(agent, buffer, SnapshotBoard(agent.numpy_policy(seed=0)), 256, 0)
+
+
+def process_learner(stop: Any, count: Any) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    learner = filled_learner()
+    while not stop.is_set():
+        learner.run(1)
+        count.value = learner.updates
+
+
+def run_case(case: str, steps: int, dt: float) -> dict[str, Any]:
+    board = SnapshotBoard(filled_learner().agent.numpy_policy(seed=0))
+    learner = stop = proc = count = None
+    previous = sys.getswitchinterval()
+    if case.startswith("thread"):
+        sys.setswitchinterval(float(case.split("-")[1]) / 1000)
+        learner = filled_learner()
+        learner.board = board
+        learner.start(1)
+    elif case == "process":
+        ctx = mp.get_context("spawn")
+        stop, count = ctx.Event(), ctx.Value("q", 0)
+        proc = ctx.Process(target=process_learner, args=(stop, count))
+        proc.start()
+        while count.value == 0:  # started and updating
+            time.sleep(0.05)
+    env = make_env(EnvConfig("Pendulum-v1", real_time=False))
+    policy = SnapshotPolicy(board)
+    loop = build_loop(env, policy, LoopConfig(dt=dt), "wall", "moving", version=policy.version)
+    telemetry = Telemetry(None)
+    updates0 = learner.updates if learner else (count.value if count else 0)
+    started = time.perf_counter()
+    done, episode = 0, 0
+    try:
+        while done < steps:
+            for step in loop.episode(episode):
+                telemetry.record(step)
+                done += 1
+                if done >= steps:
+                    break
+            telemetry.end_episode()
+            episode += 1
+    finally:
+        wall = time.perf_counter() - started
+        loop.actor.close()
+        loop.world.close()
+        if learner is not None:
+            updates = learner.updates - updates0
+            learner.stop()
+        elif proc is not None:
+            updates = count.value - updates0
+            stop.set()
+            proc.join()
+        else:
+            updates = 0
+        sys.setswitchinterval(previous)
+    s = telemetry.summary()
+    return {
+        "case": case,
+        "late": s["late_steps"],
+        "err_med_ms": 1e3 * s["boundary_error"]["median"],
+        "err_p99_ms": 1e3 * s["boundary_error"]["p99"],
+        "err_max_ms": 1e3 * s["boundary_error"]["max"],
+        "compute_p99_ms": 1e3 * s["compute_s"]["p99"],
+        "period_mean_ms": 1e3 * s["period"]["mean"],
+        "updates_per_s": updates / wall,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--dt", type=float, default=0.02)
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument(
+        "--cases", nargs="+", default=["alone", "thread-5", "thread-1", "thread-0.2", "process"]
+    )
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    results: dict[str, list[dict[str, Any]]] = {c: [] for c in args.cases}
+    for _ in range(args.rounds):
+        for case in args.cases:
+            results[case].append(run_case(case, args.steps, args.dt))
+            print(results[case][-1], flush=True)
+    keys = [k for k in results[args.cases[0]][0] if k != "case"]
+    print(f"\nmedians over {args.rounds} rounds of {args.steps} steps at dt {args.dt} s")
+    print("| case | " + " | ".join(keys) + " |")
+    print("|---" * (len(keys) + 1) + "|")
+    for case, rows in results.items():
+        cells = [f"{statistics.median(r[k] for r in rows):.3g}" for k in keys]
+        print(f"| {case} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
