@@ -65,7 +65,8 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         required=not training,
         default=None,
         metavar="S",
-        help="seconds per loop step" + (" (needed with --clock)" if training else ""),
+        help="seconds per loop step"
+        + (" (needed with --clock) [default: none]" if training else ""),
     )
     group.add_argument(
         "--clock",
@@ -98,7 +99,7 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         default=None,
         metavar="A",
         help="the safe action (the agent's [-1, 1] scale), sent by --late safe "
-        "and on every exit by error or Ctrl-C",
+        "and on every exit by error or Ctrl-C [default: none]",
     )
     group.add_argument(
         "--compute-ms",
