@@ -50,6 +50,7 @@ def test_a_dry_run_lists_the_runs_and_their_cost_without_writing(tmp_path: Path)
     assert not out.exists()
 
 
+@pytest.mark.slow  # 23 s; skipping finished runs is also in tests/experiments/test_backends.py
 def test_a_tiny_sweep_runs_and_the_same_command_skips_its_finished_runs(tmp_path: Path) -> None:
     out = tmp_path / "tiny"
     first = run_rtrl("sweep", "tiny", "--out", str(out), "--workers", "2", "--threads", "1")

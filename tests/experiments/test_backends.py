@@ -193,6 +193,9 @@ def check_resumes_to_the_reference(
         assert metrics_without_time(done.folder / "metrics.csv") == expected, run.key
 
 
+# 27 s; SIGINT forwarding is also tested by test_a_third_signal_kills_a_run_deaf_to_the
+# _first_two, exact resumes by tests/training/test_resume.py
+@pytest.mark.slow
 def test_a_local_sweep_stopped_by_sigint_resumes_to_the_uninterrupted_metrics(
     tmp_path: Path, reference: Any
 ) -> None:

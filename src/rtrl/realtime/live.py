@@ -474,7 +474,8 @@ class LiveTrainer:
                 self.learner.stop()  # again: a signal may have cut short the first join
             loop.actor.close()
             if loop.safe_action is not None and not loop.world.can_wait:
-                # a stop between episodes (an evaluation, a checkpoint) sent nothing yet
+                # whatever ended the run: a stop between episodes (in an evaluation or a
+                # checkpoint) has sent nothing yet, and a finished run is left at rest
                 with contextlib.suppress(Exception):
                     loop.world.send(loop.safe_action)
             loop.world.close()  # it stops moving (holding the safe action, if any)
