@@ -3,7 +3,10 @@
 Pieces (docs/realtime.md): clocks (:mod:`~rtrl.realtime.clock`), worlds
 (:mod:`~rtrl.realtime.world`: a stepped Gymnasium env, a self-moving simulator), the actor
 computing back to back (:mod:`~rtrl.realtime.actor`) and the loop with its late rules
-(:mod:`~rtrl.realtime.loop`). It uses public pieces of the layers above only; nothing in
+(:mod:`~rtrl.realtime.loop`), telemetry and its plot (:mod:`~rtrl.realtime.telemetry`,
+:mod:`~rtrl.realtime.plot`), learning beside the loop (:mod:`~rtrl.realtime.learner`,
+:mod:`~rtrl.realtime.acting`) and training while acting, ``rtrl train --clock``
+(:mod:`~rtrl.realtime.live`). It uses public pieces of the layers above only; nothing in
 ``rtrl.training`` imports it.
 """
 
