@@ -77,7 +77,7 @@ from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences
-from rtrl.training.spec import AGENTS, RunSpec, SpecError
+from rtrl.training.spec import AGENTS, RunSpec, SpecError, build_agent
 from rtrl.training.threads import single_threaded_numpy
 
 #: The clock settings of a run trained against a clock, beside config.json.
@@ -282,13 +282,10 @@ class LiveTrainer:
         self.eval_env = make_env(spec.env)  # the stepped RealTimeMDP copy for evaluations
         agent_class = AGENTS[spec.agent][0]
         try:
-            self.agent = agent_class.from_env(
-                spec.agent_config, self.eval_env, device=self.config.device,
-                seed=derive_seed(seed, "agent"),
-            )  # fmt: skip
-        except ValueError as error:
+            self.agent = build_agent(spec, self.eval_env)
+        except SpecError:
             self._close_envs()
-            raise SpecError(f"{spec.agent} cannot train on {spec.env.id!r}: {error}") from None
+            raise
         space = self.world_env.action_space
         self.safe_action = None
         if live.safe_action is not None:

@@ -57,7 +57,7 @@ from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences
-from rtrl.training.spec import AGENTS, RunSpec, SpecError
+from rtrl.training.spec import AGENTS, RunSpec, SpecError, build_agent
 from rtrl.training.state import LoopState
 from rtrl.training.threads import FixedThreads, ThreadTuner, choose_threads, single_threaded_numpy
 
@@ -122,16 +122,11 @@ class Trainer:
         agent_class = AGENTS[spec.agent][0]
         seed = self.config.seed
         try:
-            self.agent: Agent = agent_class.from_env(
-                spec.agent_config,
-                self.env,
-                device=self.config.device,
-                seed=derive_seed(seed, "agent"),
-            )
-        except ValueError as error:  # spaces or wrappers the agent cannot use
+            self.agent: Agent = build_agent(spec, self.env)
+        except SpecError:
             self.env.close()
             self.eval_env.close()
-            raise SpecError(f"{spec.agent} cannot train on {spec.env.id!r}: {error}") from None
+            raise
         self.buffer = ReplayBuffer(
             self.env.observation_space,
             self.env.action_space,

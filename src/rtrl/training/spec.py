@@ -10,7 +10,7 @@ from typing import Any
 from rtrl.agents import RTAC, SAC, RTACConfig, SACConfig
 from rtrl.agents.config import config_to_dict
 from rtrl.buffers import ReplayBuffer
-from rtrl.envs import EnvConfig, make_env
+from rtrl.envs import EnvConfig, derive_seed, make_env
 from rtrl.training.config import TrainConfig
 from rtrl.training.run_dir import RunDir, RunDirError, default_run_dir
 
@@ -96,6 +96,23 @@ class RunSpec:
         return cls(
             agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
         )
+
+
+def build_agent(spec: RunSpec, env: Any) -> Any:
+    """The run's agent for ``env``, on ``spec.train.device``, from the run's ``"agent"`` seed.
+
+    Raises:
+        SpecError: the agent cannot use the env's spaces or wrappers.
+    """
+    try:
+        return AGENTS[spec.agent][0].from_env(
+            spec.agent_config,
+            env,
+            device=spec.train.device,
+            seed=derive_seed(spec.train.seed, "agent"),
+        )
+    except ValueError as error:  # spaces or wrappers the agent cannot use
+        raise SpecError(f"{spec.agent} cannot train on {spec.env.id!r}: {error}") from None
 
 
 def load_run_spec(folder: Path) -> RunSpec:
