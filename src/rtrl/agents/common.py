@@ -20,11 +20,13 @@ import torch
 from torch import nn
 
 from rtrl.agents.config import config_to_dict
+from rtrl.agents.pixel_networks import pixel_input
 from rtrl.agents.wrapping import find_layout
 from rtrl.buffers.batch import Batch, Observation
 from rtrl.envs.make import env_action_space
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
+from rtrl.nn.conv import PixelInput
 from rtrl.nn.numpy_policy import ActionBounds
 from rtrl.wrappers.layout import ObservationLayout
 
@@ -49,7 +51,8 @@ def flat_obs_dim(space: gym.Space[Any], agent: str) -> int:
     if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
         raise ValueError(
             f"{agent} needs a flat 1-D Box observation space (e.g. RealTimeMDP's default "
-            f"flat form), got {space}"
+            f"flat form) or a Dict with one uint8 image and 1-D float parts (its dict form), "
+            f"got {space}"
         )
     return int(space.shape[0])
 
@@ -57,8 +60,19 @@ def flat_obs_dim(space: gym.Space[Any], agent: str) -> int:
 def flat(obs: Observation) -> torch.Tensor:
     """A batch of flat observations ``(B, obs_dim)``; ``TypeError`` for dict observations."""
     if not isinstance(obs, torch.Tensor):
-        raise TypeError("SAC/RTAC take flat observations, got a dict of tensors")
+        raise TypeError("this network takes flat observations, got a dict of tensors")
     return obs
+
+
+def observation_input(space: gym.Space[Any], agent: str) -> tuple[int, PixelInput | None]:
+    """``(obs_dim, None)`` for a flat 1-D ``Box``, ``(0, pixels)`` for a dict with an image.
+
+    Raises:
+        ValueError: for any other space (the message says what is supported).
+    """
+    if isinstance(space, gym.spaces.Dict):
+        return 0, pixel_input(space, agent)
+    return flat_obs_dim(space, agent), None
 
 
 @contextlib.contextmanager
@@ -117,7 +131,9 @@ class OffPolicyAgent:
         self.config = config
         self.device = torch.device(device)
         self.layout = layout
-        self.obs_dim = flat_obs_dim(observation_space, self.name)
+        self.observation_space = observation_space
+        # A flat Box: MLPs and numpy acting; a Dict with an image: conv nets, torch acting.
+        self.obs_dim, self.pixels = observation_input(observation_space, self.name)
         self.action_dim = box_action_dim(action_space, self.name)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(derive_seed(seed, "sampling"))
@@ -186,8 +202,8 @@ class OffPolicyAgent:
             return {}
         return {"popart": self.popart, "popart_target": self.popart_target}
 
-    def _policy(self, obs: torch.Tensor) -> TanhGaussian:
-        """The acting distribution for observations ``(B, obs_dim)``."""
+    def _policy(self, obs: Observation) -> TanhGaussian:
+        """The acting distribution for observations ``(B, obs_dim)`` (or a dict of them)."""
         raise NotImplementedError
 
     def _state_modules(self) -> dict[str, nn.Module]:
@@ -206,11 +222,14 @@ class OffPolicyAgent:
         them in place), several times faster than torch's per-op dispatch; the noise still
         comes from the agent's generator, so the random stream is the same on every path.
 
+        Conv networks (dict observations) have no numpy form and act through torch.
+
         Args:
-            obs: a numpy array (or anything ``np.asarray`` takes) of shape ``(obs_dim,)``.
+            obs: a numpy array (or anything ``np.asarray`` takes) of shape ``(obs_dim,)``,
+                or a dict of them (the observation space's keys).
             deterministic: return ``tanh(mean)`` instead of sampling with the agent's generator.
         """
-        if self.device.type != "cpu":
+        if self.device.type != "cpu" or self.pixels is not None:
             return self._act_torch(obs, deterministic)
         x = np.asarray(obs, dtype=np.float32)
         self._check_obs_shape(x.shape)
@@ -227,7 +246,16 @@ class OffPolicyAgent:
 
         Args:
             seed: seed of the copy's own noise generator (stochastic actions).
+
+        Raises:
+            ValueError: for conv networks (image observations), which have no numpy form.
         """
+        if self.pixels is not None:
+            raise ValueError(
+                f"{self.name} on image observations uses conv networks, which NumpyPolicy "
+                "cannot express (it runs MLPs only): it acts through torch, agent.act(obs), "
+                "from a checkpoint (rtrl eval, rtrl.training.evaluate_run)"
+            )
         # order="K" keeps each view's memory layout, so that the copy runs the same BLAS
         # kernels as act() and gives bit-identical actions.
         layers = [
@@ -255,12 +283,33 @@ class OffPolicyAgent:
 
     @torch.inference_mode()
     def _act_torch(self, obs: Any, deterministic: bool) -> np.ndarray:
-        """:meth:`act` through torch (accelerator devices)."""
-        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        self._check_obs_shape(tuple(x.shape))
-        pi = self._policy(x.unsqueeze(0))
+        """:meth:`act` through torch (accelerator devices, conv networks)."""
+        pi = self._policy(self._batch_of_one(obs))
         action = pi.mode() if deterministic else pi.sample(self.generator)
         return action[0].cpu().numpy()
+
+    def _batch_of_one(self, obs: Any) -> Observation:
+        """One observation as a batch of one on the device (a dict keeps its dtypes)."""
+        if self.pixels is None:
+            x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+            self._check_obs_shape(tuple(x.shape))
+            return x.unsqueeze(0)
+        space = self.observation_space
+        assert isinstance(space, gym.spaces.Dict)
+        if not isinstance(obs, dict) or obs.keys() != space.spaces.keys():
+            got = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
+            raise ValueError(
+                f"{self.name}.act expects a dict with keys {list(space.spaces)}, got {got}"
+            )
+        batch = {}
+        for key, sub in space.spaces.items():
+            array = np.asarray(obs[key], dtype=sub.dtype)
+            if array.shape != sub.shape:
+                raise ValueError(
+                    f"{self.name}.act expects obs[{key!r}] of shape {sub.shape}, got {array.shape}"
+                )
+            batch[key] = torch.from_numpy(array).to(self.device).unsqueeze(0)
+        return batch
 
     def _check_obs_shape(self, shape: tuple[int, ...]) -> None:
         if shape != (self.obs_dim,):

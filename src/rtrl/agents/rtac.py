@@ -44,15 +44,15 @@ from torch import nn
 from rtrl.agents.common import (
     OffPolicyAgent,
     autocast,
-    flat,
     make_adam,
     mse_sum,
     seeded_init,
 )
 from rtrl.agents.config import AgentConfig
-from rtrl.agents.rtac_networks import MergedActorCritic, RTACNetworks, SeparateActorCritic
-from rtrl.buffers.batch import Batch
+from rtrl.agents.rtac_networks import RTACNetworks, build_networks
+from rtrl.buffers.batch import Batch, Observation
 from rtrl.nn import TanhGaussian, target_copy
+from rtrl.nn.conv import PixelInput
 from rtrl.wrappers.layout import ObservationLayout
 
 _WRAP_HINT = "wrap the env as rtrl.wrappers.RealTimeMDP(env) (flat form, the default)"
@@ -92,13 +92,23 @@ class RTACLoss(NamedTuple):
 
 
 def check_real_time_layout(
-    layout: ObservationLayout | None, obs_dim: int, action_dim: int
+    layout: ObservationLayout | None,
+    obs_dim: int,
+    action_dim: int,
+    pixels: PixelInput | None = None,
 ) -> ObservationLayout:
-    """The layout if it is RTMDP's flat ``s ⊕ a`` for these sizes; ``ValueError`` otherwise."""
+    """The layout if it is RTMDP's flat ``s ⊕ a`` for these sizes, or its dict form with an
+    ``"action"`` part of width ``action_dim`` for image observations; ``ValueError`` otherwise.
+    """
     if layout is None:
         raise ValueError(f"RTAC needs the real-time observation (s, a): {_WRAP_HINT}")
+    if pixels is not None:
+        return _check_dict_layout(layout, action_dim, pixels)
     if layout.form != "flat":
-        raise ValueError(f"RTAC needs the flat observation form, got {layout.form!r}: {_WRAP_HINT}")
+        raise ValueError(
+            f"RTAC on flat states needs the flat observation form, got {layout.form!r}: "
+            f"{_WRAP_HINT}"
+        )
     if layout.num_actions != 1:
         raise ValueError(
             f"RTAC needs exactly one pending action, got {layout.num_actions} "
@@ -113,12 +123,27 @@ def check_real_time_layout(
     return layout
 
 
+def _check_dict_layout(
+    layout: ObservationLayout, action_dim: int, pixels: PixelInput
+) -> ObservationLayout:
+    dims = dict(zip(pixels.vector_keys, pixels.vector_dims, strict=True))
+    if layout.form != "dict" or layout.num_actions != 1 or dims.get("action") != action_dim:
+        raise ValueError(
+            f"RTAC on image observations needs RealTimeMDP(env, observation='dict') (one "
+            f"pending action under 'action', width {action_dim}), got layout {layout} and "
+            f"vector parts {dims}"
+        )
+    return layout
+
+
 class RTAC(OffPolicyAgent):
     """Real-Time Actor-Critic on the RTMDP observation ``s ⊕ a``.
 
     Args:
         config: hyperparameters.
-        observation_space: the RTMDP's flat ``Box`` ``(obs_dim,)`` (23 for HalfCheetah).
+        observation_space: the RTMDP's flat ``Box`` ``(obs_dim,)`` (23 for HalfCheetah), or
+            its dict form with one uint8 image (``{"image", "velocity", "action"}``: the
+            paper's conv networks, :func:`~rtrl.agents.rtac_networks.build_networks`).
         action_space: a 1-D ``Box`` in ``[-1, 1]``.
         layout: ``RealTimeMDP``'s ``observation_layout`` (required).
         device: torch device of all networks and of the batches passed to :meth:`update`.
@@ -148,11 +173,12 @@ class RTAC(OffPolicyAgent):
         seed: int = 0,
     ) -> None:
         super().__init__(config, observation_space, action_space, layout, device=device, seed=seed)
-        layout = check_real_time_layout(layout, self.obs_dim, self.action_dim)
+        layout = check_real_time_layout(layout, self.obs_dim, self.action_dim, self.pixels)
         self._action_start, self._action_stop, _ = layout.action.indices(layout.size)
-        networks = SeparateActorCritic if config.separate else MergedActorCritic
         with seeded_init(seed):
-            model = networks(self.obs_dim, self.action_dim, config.hidden_sizes)
+            model = build_networks(
+                config.separate, self.obs_dim, self.pixels, self.action_dim, config.hidden_sizes
+            )
         self.model: RTACNetworks = model.to(self.device)
         self.model_target = target_copy(self.model)
         self.optimizer = make_adam(list(self.model.parameters()), config.lr, self.device)
@@ -191,11 +217,11 @@ class RTAC(OffPolicyAgent):
             noise: standard-normal ``ε`` ``(B, A)`` of ``ã``, the one ``y`` was built with.
         """
         cfg = self.config
-        features = self.model.features(flat(batch.obs))
+        features = self.model.features(batch.obs)
         action, log_prob = self.model.policy(features).reparameterize(noise)  # ã ~ π(·|x_t)
         value = mse_sum(self.model.values(features), self.popart.normalize(y))  # (3), (4)
 
-        next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã), graph to ã
+        next_x = self.next_state(batch.next_obs, action)  # (s_{t+1}, ã), graph to ã
         v_next = self.model.value_at(next_x, frozen=True).amin(0)  # (5), gradient to ã only
         bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
         rows = cfg.entropy_scale * log_prob - bootstrap * self.popart.unnormalize(v_next)
@@ -208,10 +234,19 @@ class RTAC(OffPolicyAgent):
         total = cfg.beta * policy + (1.0 - cfg.beta) * value
         return RTACLoss(value, policy, total, log_prob.detach())
 
-    def next_state(self, next_obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``next_obs`` ``(B, obs_dim)`` with its action part replaced by ``action`` ``(B, A)``."""
+    def next_state(self, next_obs: Observation, action: torch.Tensor) -> Observation:
+        """``next_obs`` ``(B, obs_dim)`` with its action part replaced by ``action`` ``(B, A)``
+        (a dict observation: a new dict whose ``"action"`` is ``action``)."""
+        if isinstance(next_obs, dict):
+            return {**next_obs, "action": action}
         head, tail = next_obs[:, : self._action_start], next_obs[:, self._action_stop :]
         return torch.cat([head, action, tail], -1)
+
+    def stored_action(self, obs: Observation) -> torch.Tensor:
+        """The action part ``(B, A)`` of observations ``obs``."""
+        if isinstance(obs, dict):
+            return obs["action"]
+        return obs[:, self._action_start : self._action_stop]
 
     @torch.no_grad()
     def value_target(self, batch: Batch, noise: torch.Tensor) -> torch.Tensor:
@@ -225,18 +260,20 @@ class RTAC(OffPolicyAgent):
         # ã from the same ε as in losses(). The acting path runs network 1's trunk alone,
         # half the work of features(); its kernel may round differently, which a target can
         # afford.
-        action, log_prob = self.model.act_policy(flat(batch.obs)).reparameterize(noise)
-        next_x = self.next_state(flat(batch.next_obs), action)  # (s_{t+1}, ã)
+        action, log_prob = self.model.act_policy(batch.obs).reparameterize(noise)
         entropy = cfg.entropy_scale * log_prob
         chosen = chosen_rows(batch)
         if chosen is not None:  # late rows: the stored (applied) next action, no entropy
-            next_x = torch.where(chosen.unsqueeze(-1) > 0, next_x, flat(batch.next_obs))
+            action = torch.where(
+                chosen.unsqueeze(-1) > 0, action, self.stored_action(batch.next_obs)
+            )
             entropy = entropy * chosen
+        next_x = self.next_state(batch.next_obs, action)  # (s_{t+1}, ã)
         v_next = self.popart_target.unnormalize(self.model_target.value_at(next_x).amin(0))
         bootstrap = cfg.gamma * (1.0 - batch.terminated)
         return cfg.reward_scale * batch.reward + bootstrap * v_next - entropy
 
-    def _policy(self, obs: torch.Tensor) -> TanhGaussian:
+    def _policy(self, obs: Observation) -> TanhGaussian:
         return self.model.act_policy(obs)
 
     def _actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:

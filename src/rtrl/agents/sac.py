@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import gymnasium as gym
@@ -45,7 +46,8 @@ from rtrl.agents.common import (
     seeded_init,
 )
 from rtrl.agents.config import AgentConfig
-from rtrl.buffers.batch import Batch
+from rtrl.agents.pixel_networks import PixelPolicy, PixelTwinQ
+from rtrl.buffers.batch import Batch, Observation
 from rtrl.nn import (
     EnsembleMLP,
     TanhGaussian,
@@ -106,13 +108,25 @@ class EntropyCoefficient(nn.Module):
         return -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
 
 
+class TwinQ(EnsembleMLP):
+    """Twin Q networks on ``s ⊕ a``: one :class:`~rtrl.nn.EnsembleMLP` of two members."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: Sequence[int]) -> None:
+        super().__init__(2, obs_dim + action_dim, hidden_sizes, 1)
+
+    def q(self, obs: Observation, action: torch.Tensor, *, frozen: bool = False) -> torch.Tensor:
+        """``(E, B)`` Q values of ``action`` ``(B, A)`` at ``obs`` ``(B, obs_dim)``."""
+        return self(torch.cat([flat(obs), action], -1), frozen=frozen).squeeze(-1)
+
+
 class SAC(OffPolicyAgent):
     """Soft Actor-Critic with twin Q, target critics and optional Pop-Art.
 
     Args:
         config: hyperparameters.
         observation_space: a 1-D ``Box`` (``(obs_dim,)``, e.g. 17 for HalfCheetah, 23 for
-            its RTMDP).
+            its RTMDP), or a ``Dict`` with one uint8 image and 1-D float parts (the
+            paper's conv actor and critics, :mod:`rtrl.agents.pixel_networks`).
         action_space: a 1-D ``Box`` in ``[-1, 1]``.
         layout: the observation layout, if the env has one (stored in checkpoints only).
         device: torch device of all networks and of the batches passed to :meth:`update`.
@@ -143,9 +157,15 @@ class SAC(OffPolicyAgent):
     ) -> None:
         super().__init__(config, observation_space, action_space, layout, device=device, seed=seed)
         obs_dim, action_dim, hidden = self.obs_dim, self.action_dim, config.hidden_sizes
+        pixels = self.pixels
         with seeded_init(seed):
-            self.actor = TanhGaussianPolicy(obs_dim, action_dim, hidden).to(self.device)
-            self.critic = EnsembleMLP(2, obs_dim + action_dim, hidden, 1).to(self.device)
+            if pixels is None:
+                self.actor: Any = TanhGaussianPolicy(obs_dim, action_dim, hidden)
+                self.critic: Any = TwinQ(obs_dim, action_dim, hidden)
+            else:
+                self.actor = PixelPolicy(pixels, action_dim, hidden)
+                self.critic = PixelTwinQ(pixels, action_dim, hidden)
+        self.actor, self.critic = self.actor.to(self.device), self.critic.to(self.device)
         self.critic_target = target_copy(self.critic)
         params = [*self.actor.parameters(), *self.critic.parameters()]
         self.temperature: EntropyCoefficient | None = None
@@ -198,12 +218,12 @@ class SAC(OffPolicyAgent):
             noise: standard-normal ``ε`` ``(B, A)`` of ``ã ~ π(·|s)``.
         """
         alpha = self.entropy_coefficient()
-        obs = flat(batch.obs)
-        q = self.critic(torch.cat([obs, batch.action], -1)).squeeze(-1)  # (2, B)
+        obs = batch.obs
+        q = self.critic.q(obs, batch.action)  # (2, B)
         critic = mse_sum(q, self.popart.normalize(y))  # (3), (4)
 
         action, log_prob = self.actor(obs).reparameterize(noise)  # (5): ã ~ π(·|s)
-        q_pi = self.critic(torch.cat([obs, action], -1), frozen=True).squeeze(-1).amin(0)
+        q_pi = self.critic.q(obs, action, frozen=True).amin(0)
         actor = (alpha * log_prob - self.popart.unnormalize(q_pi)).mean()
         actor = self.popart.normalize(actor)
 
@@ -219,18 +239,18 @@ class SAC(OffPolicyAgent):
             noise: standard-normal ``ε'`` ``(B, A)`` of ``a' ~ π(·|s')``.
         """
         cfg, alpha = self.config, self.entropy_coefficient()
-        next_obs = flat(batch.next_obs)
-        next_action, next_log_prob = self.actor(next_obs).reparameterize(noise)
-        q_next = self.critic_target(torch.cat([next_obs, next_action], -1))
-        q_next = self.popart_target.unnormalize(q_next.squeeze(-1).amin(0))
+        next_action, next_log_prob = self.actor(batch.next_obs).reparameterize(noise)
+        q_next = self.critic_target.q(batch.next_obs, next_action)
+        q_next = self.popart_target.unnormalize(q_next.amin(0))
         bootstrap = cfg.gamma * (1.0 - batch.terminated)
         return cfg.reward_scale * batch.reward + bootstrap * (q_next - alpha * next_log_prob)
 
-    def _policy(self, obs: torch.Tensor) -> TanhGaussian:
+    def _policy(self, obs: Observation) -> TanhGaussian:
         return self.actor(obs)
 
     def _actor_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        return self.actor.affine_layers()
+        layers: list[tuple[torch.Tensor, torch.Tensor]] = self.actor.affine_layers()
+        return layers
 
     def _state_modules(self) -> dict[str, nn.Module]:
         modules: dict[str, nn.Module] = {

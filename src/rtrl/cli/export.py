@@ -32,12 +32,16 @@ def add_parser(commands: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rtrl.cli.errors import UserError
     from rtrl.training.evaluate_run import load_run_agent
     from rtrl.training.run_dir import RunDirError
 
     spec, agent, step = load_run_agent(args.run_dir)
     out = args.out or args.run_dir / "policy.npz"
-    policy = agent.numpy_policy()
+    try:
+        policy = agent.numpy_policy()
+    except ValueError as error:  # conv networks have no numpy form
+        raise UserError(f"cannot export {str(args.run_dir)!r}: {error}") from None
     policy.metadata.update(env=spec.env.id, real_time=spec.env.real_time, step=step)
     try:
         policy.save(out)

@@ -131,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from rtrl.envs import make_env
+    from rtrl.envs.make import observation_form
     from rtrl.realtime.loop import LoopConfig
     from rtrl.realtime.plot import plot_timing
     from rtrl.realtime.session import build_loop, next_folder, run_episodes
@@ -139,26 +140,19 @@ def run(args: argparse.Namespace) -> int:
 
     check(args)
     spec, agent, step = load_run_agent(args.run_dir)
-    env = make_env(dataclasses.replace(spec.env, real_time=False))
-    state_dim = int(np.prod(env.observation_space.shape or (1,)))
-    if spec.env.real_time:
-
-        def policy(x: Any) -> Any:
-            return agent.act(x, deterministic=True)
-    else:
+    env = make_env(dataclasses.replace(spec.env, real_time=False, previous_action=False))
+    form = observation_form(spec.env, env.observation_space)
+    policy = loop_policy(agent, spec.env, env.observation_space, form)
+    if not spec.env.real_time:
         print(
             f"warning: {args.run_dir} was trained in the turn-based setting (E): its policy "
             "ignores the action being applied, so it acts one step late",
             file=sys.stderr,
         )
-
-        def policy(x: Any) -> Any:
-            return agent.act(x[:state_dim], deterministic=True)
-
     safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)
     if safe is not None and safe.shape != env.action_space.shape:
         raise UserError(f"--safe-action needs {env.action_space.shape} values, got {safe.size}")
-    config = LoopConfig(dt=args.dt, late=args.late, safe_action=safe)
+    config = LoopConfig(dt=args.dt, late=args.late, safe_action=safe, observation=form)
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
     loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)
@@ -189,3 +183,22 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(summary))
     print(f"per-step timing: {folder}/steps.csv, timing.png")
     return 0
+
+
+def loop_policy(agent: Any, env: Any, state_space: Any, form: str) -> Any:
+    """``x = (s, a)`` of the real-time loop → the run's deterministic action.
+
+    A real-time agent (and a turn-based one that saw the previous action) takes ``x`` as it
+    is; a turn-based one gets the state alone (``s`` of the flat ``x``, or the dict without
+    its ``"action"``).
+    """
+    import numpy as np
+
+    if env.real_time or env.previous_action:
+        return lambda x: agent.act(x, deterministic=True)
+    if form == "dict":
+        return lambda x: agent.act(
+            {k: v for k, v in x.items() if k != "action"}, deterministic=True
+        )
+    state_dim = int(np.prod(state_space.shape or (1,)))
+    return lambda x: agent.act(x[:state_dim], deterministic=True)

@@ -4,15 +4,21 @@ The wrapper stack (innermost first) is fixed, so that agents always see the same
 
 1. ``gymnasium.make(id, **env_kwargs)`` with the env's own time limit (or
    ``max_episode_steps``);
-2. observations cast to float32 (``DtypeObservation``; :mod:`rtrl.envs.quiet` drops the
-   cast's precision warnings and MuJoCo's known-harmless one);
+2. observations cast to float32 (``DtypeObservation``; in a ``Dict``, each float part),
+   except images (uint8 ``Box`` of 2 or 3 dimensions) and the integer parts of a ``Dict``:
+   uint8 frames stay uint8 from the env through the replay buffer to the network
+   (:mod:`rtrl.envs.quiet` drops the cast's precision warnings and MuJoCo's
+   known-harmless one);
 3. actions rescaled to ``[-1, 1]`` (``RescaleAction``), matching the tanh policy; the
    env's own bounds stay readable with :func:`env_action_space`;
 4. ``RealTimeMDP`` outermost when ``real_time`` (paper Def. 4), so the stored action is the
-   rescaled one and its initial value is the centre of the action space, i.e. zero.
+   rescaled one and its initial value is the centre of the action space, i.e. zero; in the
+   turn-based setting, ``PreviousAction`` when ``previous_action`` (the last applied action
+   in the observation). Both in the observation form of :func:`observation_form`.
 
 Custom envs use Gymnasium's ``"module:EnvName-v0"`` ids: ``module`` is imported first (it
-registers ``EnvName-v0``), as ``gymnasium.make`` does.
+registers ``EnvName-v0``), as ``gymnasium.make`` does. ``rtrl/Driving-v0`` is the paper's
+driving task on CarRacing (:mod:`rtrl.envs.driving`).
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ import importlib
 import json
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -30,7 +36,7 @@ from gymnasium import spaces
 from gymnasium.wrappers import DtypeObservation, RescaleAction
 
 from rtrl.envs.quiet import quiet_float32_cast, quiet_mujoco_warnings
-from rtrl.wrappers import RealTimeMDP
+from rtrl.wrappers import PreviousAction, RealTimeMDP
 
 
 class EnvError(ValueError):
@@ -55,7 +61,21 @@ class EnvConfig:
     """Keyword arguments of the env's constructor, as a JSON object (e.g. {"continuous": true}
     for CarRacing-v3); None passes none."""
 
+    observation: Literal["auto", "flat", "dict"] = "auto"
+    """Observation form of the real-time (or previous_action) wrapper: flat (one float32
+    vector), dict (the state's parts and "action", images kept as uint8) or auto: dict for a
+    Dict state or an image (a uint8 Box of 2 or 3 dimensions), else flat."""
+
+    previous_action: bool = False
+    """Turn-based only (ignored with real_time, whose observation holds the pending action):
+    show the last applied action in the observation (PreviousAction), as the reference code
+    did for SAC in E on the driving task."""
+
     def __post_init__(self) -> None:
+        if self.observation not in ("auto", "flat", "dict"):
+            raise EnvError(
+                f"observation must be 'auto', 'flat' or 'dict', got {self.observation!r}"
+            )
         steps = self.max_episode_steps
         if steps is not None and (
             isinstance(steps, bool) or not isinstance(steps, int) or steps <= 0
@@ -120,13 +140,70 @@ def make_env(config: EnvConfig) -> gym.Env:
     if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
         env.close()
         raise EnvError(f"{config.id!r} has an unbounded action space {action_space}")
-    if isinstance(env.observation_space, spaces.Box):
-        with quiet_float32_cast():  # float64 bounds lose precision: the cast is the point
-            env = DtypeObservation(env, np.float32)
+    env = cast_floats(env)
     env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
-    if config.real_time:
-        env = RealTimeMDP(env)
+    form = observation_form(config, env.observation_space)
+    try:
+        if config.real_time:
+            env = RealTimeMDP(env, observation=form)
+        elif config.previous_action:
+            env = PreviousAction(env, observation=form)
+    except ValueError as error:
+        env.close()
+        raise EnvError(f"cannot wrap {config.id!r}: {error}") from None
     return env
+
+
+def is_image(space: spaces.Space[Any]) -> bool:
+    """Whether ``space`` is an image: a uint8 ``Box`` of shape ``(H, W)`` or ``(H, W, C)``."""
+    return isinstance(space, spaces.Box) and space.dtype == np.uint8 and len(space.shape) in (2, 3)
+
+
+def observation_form(config: EnvConfig, state_space: spaces.Space[Any]) -> Literal["flat", "dict"]:
+    """``config.observation``, with ``"auto"`` resolved for ``state_space`` (see the field)."""
+    if config.observation != "auto":
+        return config.observation
+    return "dict" if isinstance(state_space, spaces.Dict) or is_image(state_space) else "flat"
+
+
+def _is_float64(space: spaces.Space[Any]) -> bool:
+    return (
+        isinstance(space, spaces.Box)
+        and np.issubdtype(space.dtype, np.floating)
+        and space.dtype != np.float32
+    )
+
+
+def cast_floats(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+    """``env`` with its observation cast to float32 unless it is an image (:func:`is_image`);
+    in a ``Dict``, each float part that is not float32 already."""
+    space = env.observation_space
+    if isinstance(space, spaces.Box) and not is_image(space):
+        with quiet_float32_cast():  # float64 bounds lose precision: the cast is the point
+            return DtypeObservation(env, np.float32)
+    if isinstance(space, spaces.Dict):
+        keys = [k for k, sub in space.spaces.items() if _is_float64(sub)]
+        if keys:
+            return _Float32Parts(env, keys)
+    return env
+
+
+class _Float32Parts(gym.ObservationWrapper[Any, Any, Any]):
+    """Casts the float parts ``keys`` of a ``Dict`` observation to float32."""
+
+    def __init__(self, env: gym.Env[Any, Any], keys: list[str]) -> None:
+        super().__init__(env)
+        self.keys = keys
+        parts = dict(env.observation_space.spaces)  # type: ignore[attr-defined]
+        with quiet_float32_cast():
+            for key in keys:
+                box = parts[key]
+                parts[key] = spaces.Box(box.low, box.high, box.shape, np.float32)
+        self.observation_space = spaces.Dict(list(parts.items()))
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        cast = {key: np.asarray(observation[key], dtype=np.float32) for key in self.keys}
+        return {**observation, **cast}
 
 
 def _gym_make(config: EnvConfig) -> gym.Env:

@@ -3,11 +3,18 @@
 ``rtrl train rtac --preset demo`` starts from the preset's configs; any explicit flag
 (``--steps 3000``) replaces that one field. The default preset, ``paper``, is the paper's
 MuJoCo hyperparameters (Table "Hyperparameters") with rtrl's logging defaults.
+
+The driving presets (docs/driving.md) train on ``rtrl/Driving-v0`` with the paper's conv
+networks and its driving hyperparameters (§5.3: entropy scale 0.05, learning rate 2e-4,
+two fully connected layers of 512; the rest as its table), ``driving-reference`` with the
+reference code's deviations (batch 100, one update every 4 steps).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from rtrl.agents import RTACConfig, SACConfig
 from rtrl.envs import EnvConfig
@@ -24,6 +31,30 @@ class Preset:
     train: TrainConfig = field(default_factory=TrainConfig)
     sac: SACConfig = field(default_factory=SACConfig)
     rtac: RTACConfig = field(default_factory=RTACConfig)
+
+
+#: The driving task; ``previous_action`` gives SAC in E (``--no-real-time``) the last
+#: applied action, as RTMDP's observation gives the pending one (ignored in real time).
+DRIVING_ENV = EnvConfig(id="rtrl/Driving-v0", previous_action=True)
+#: The paper's 1M transitions would take 8 GB at 84 × 96 (frames stored once, about 8 kB
+#: each); 500 000 (the reference code's) take 4 GB.
+DRIVING_TRAIN = TrainConfig(
+    steps=1_000_000,
+    buffer_capacity=500_000,
+    eval_every=20_000,
+    eval_episodes=5,
+    checkpoint_every=20_000,
+)
+DRIVING_NETS: dict[str, Any] = {"entropy_scale": 0.05, "lr": 2e-4, "hidden_sizes": (512, 512)}
+#: The reference code's driving agent (rmst/rtrl's AvenueAgent): batch 100, an update
+#: every 4 env steps, 500 000 transitions.
+DRIVING_REFERENCE: dict[str, Any] = {"batch_size": 100}
+
+
+def _driving(name: str, description: str, reference: bool = False) -> Preset:
+    nets = DRIVING_NETS | (DRIVING_REFERENCE if reference else {})
+    train = dataclasses.replace(DRIVING_TRAIN, update_every=4) if reference else DRIVING_TRAIN
+    return Preset(name, description, DRIVING_ENV, train, SACConfig(**nets), RTACConfig(**nets))
 
 
 PRESETS: dict[str, Preset] = {
@@ -60,6 +91,21 @@ PRESETS: dict[str, Preset] = {
             "InvertedPendulum-v5, 30 000 steps (should approach the maximum return 1000)",
             env=EnvConfig(id="InvertedPendulum-v5"),
             train=TrainConfig(steps=30_000, eval_every=5_000, eval_episodes=10),
+        ),
+        _driving(
+            "driving-sac",
+            "rtrl/Driving-v0 (CarRacing, 84x96 grayscale + speed), the paper's conv nets and "
+            "driving hyperparameters for SAC (add --no-real-time for SAC in E)",
+        ),
+        _driving(
+            "driving-rtac",
+            "rtrl/Driving-v0, the paper's conv nets and driving hyperparameters for RTAC",
+        ),
+        _driving(
+            "driving-reference",
+            "rtrl/Driving-v0 with the reference code's driving agent: batch 100, one update "
+            "every 4 steps",
+            reference=True,
         ),
     )
 }

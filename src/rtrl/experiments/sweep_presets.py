@@ -8,6 +8,7 @@ presets use Gymnasium's v5 versions of the same six.
 
 from __future__ import annotations
 
+from rtrl.experiments.presets import DRIVING_ENV, DRIVING_NETS, DRIVING_TRAIN
 from rtrl.experiments.sweep import Setting, Sweep
 
 SAC_E = Setting("sac-e", "sac", real_time=False)
@@ -49,6 +50,23 @@ FIGURES: dict[str, tuple[str, tuple[Setting, ...], int]] = {
 }
 
 
+#: The driving figure (§5.3): SAC in E (with the previous action in its observation),
+#: SAC in RTMDP(E) and RTAC, the paper's conv nets and driving hyperparameters, 4 seeds.
+_DRIVING = {**DRIVING_NETS, "previous_action": DRIVING_ENV.previous_action}
+DRIVING_SETTINGS = (
+    Setting("sac-e", "sac", real_time=False, overrides=_DRIVING),
+    Setting("sac-rtmdp", "sac", overrides=_DRIVING),
+    Setting("rtac", "rtac", overrides=_DRIVING),
+)
+DRIVING_SWEEP_TRAIN = {
+    "buffer_capacity": DRIVING_TRAIN.buffer_capacity,
+    "eval_every": DRIVING_TRAIN.eval_every,
+    "eval_episodes": DRIVING_TRAIN.eval_episodes,
+    "checkpoint_every": DRIVING_TRAIN.checkpoint_every,
+    "drop_buffer": True,
+}
+
+
 def union(figures: list[tuple[Setting, ...]]) -> tuple[Setting, ...]:
     """Every distinct setting, first occurrence first; one label is one definition."""
     settings: dict[str, Setting] = {}
@@ -85,6 +103,15 @@ def _presets() -> list[Sweep]:
         paper("paper-all", "the whole paper grid, every figure's settings", ALL_SETTINGS, 8),
         *(small(f"small-{fig}", title, settings) for fig, (title, settings, _) in FIGURES.items()),
         small("small-all", "every figure's settings on one machine", ALL_SETTINGS),
+        Sweep(
+            "driving",
+            "driving from pixels: SAC in E, SAC in RTMDP(E), RTAC, 4 seeds, 1M steps (GPU work)",
+            DRIVING_SETTINGS,
+            (DRIVING_ENV.id,),
+            (0, 1, 2, 3),
+            DRIVING_TRAIN.steps,
+            DRIVING_SWEEP_TRAIN,
+        ),
         Sweep(
             "tiny",
             "2 settings × 2 seeds × 300 steps of Pendulum-v1, 32-wide networks (tests, smoke)",

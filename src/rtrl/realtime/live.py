@@ -276,13 +276,24 @@ class LiveTrainer:
                 "training against a clock is real time by nature: the loop gives the agent "
                 "x = (s, a); drop --no-real-time (the turn-based env E has no clock)"
             )
+        if spec.train.update_every != 1:
+            raise SpecError(
+                "--update-every paces the turn-based loop; against a clock the learner runs at "
+                "full speed or --max-updates-per-step R"
+            )
         self.spec, self.live, self.run_dir, self.config = spec, live, run_dir, spec.train
         seed = self.config.seed
-        self.world_env = make_env(dataclasses.replace(spec.env, real_time=False))
+        world_config = dataclasses.replace(spec.env, real_time=False, previous_action=False)
+        self.world_env = make_env(world_config)
         self.eval_env = make_env(spec.env)  # the stepped RealTimeMDP copy for evaluations
         agent_class = AGENTS[spec.agent][0]
         try:
             self.agent = build_agent(spec, self.eval_env)
+            if getattr(self.agent, "pixels", None) is not None:
+                raise SpecError(
+                    "training against a clock acts with numpy snapshots of the policy, which "
+                    "conv networks (image observations) do not have yet; train them turn-based"
+                )
         except SpecError:
             self._close_envs()
             raise

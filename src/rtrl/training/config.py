@@ -46,6 +46,10 @@ class TrainConfig:
     updates_per_step: int = 1
     """Gradient steps per env step after start_training (paper: 1)."""
 
+    update_every: int = 1
+    """Update only at every k-th env step (updates_per_step updates there): one update per
+    k steps with the default updates_per_step 1 (the reference code's driving agent: 4)."""
+
     buffer_capacity: int = 1_000_000
     """Replay memory capacity in transitions."""
 
@@ -96,6 +100,7 @@ class TrainConfig:
         positive = (
             "steps",
             "updates_per_step",
+            "update_every",
             "buffer_capacity",
             "eval_every",
             "eval_episodes",

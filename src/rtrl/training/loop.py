@@ -2,7 +2,8 @@
 
 Per env step, in this order: choose an action (the warm-up policy before ``start_training``),
 step the env, store the transition (the real final observation at a truncation), update
-``updates_per_step`` times once ``start_training`` transitions are stored, write a train row
+``updates_per_step`` times once ``start_training`` transitions are stored (at every
+``update_every``-th step only), write a train row
 every ``log_every`` steps, evaluate every ``eval_every`` steps and at the end; when the
 episode ended, record it and reset the env with the next episode's seed; then checkpoint
 when due: at every multiple of ``checkpoint_every``, at ``steps``, and at once when
@@ -51,7 +52,7 @@ from rtrl.training.checkpoint import (
     save_checkpoint,
 )
 from rtrl.training.config import NON_ALGORITHMIC, check_device
-from rtrl.training.episode import ReplayWarning
+from rtrl.training.episode import ReplayWarning, observation_finite
 from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
@@ -263,12 +264,12 @@ class Trainer:
         obs = episode.observation
         action = self._act(obs)
         next_obs, reward, terminated, truncated, _ = self.env.step(action)
-        if not np.all(np.isfinite(next_obs)):
+        if not observation_finite(next_obs):
             raise TrainingDiverged(f"non-finite observation at env step {state.step + 1}")
         self.buffer.add(obs, action, float(reward), next_obs, terminated, truncated)
         episode.record(action, float(reward), next_obs)
         state.step += 1
-        if state.step >= config.start_training:
+        if state.step >= config.start_training and state.step % config.update_every == 0:
             self._update()
         if state.step % config.log_every == 0:
             self._log_train()

@@ -2,6 +2,7 @@
 
 * :class:`RealTimeMDP`: ``RTMDP(E)`` (Ramstedt & Pal, 2019, Def. 4), observation ``(s, a)``.
 * :class:`TurnBasedMDP`: ``TBMDP(E)`` (appendix), observation ``(s, b)``.
+* :class:`PreviousAction`: ``E`` with the last applied action in the observation ``(s, a_{t-1})``.
 * :class:`ActionDelay`: actions applied ``k`` steps after they are chosen (``k = 1``: RTMDP).
 * :class:`ObservationLayout`: where ``s`` and the pending actions lie in the flat observation.
 
@@ -12,7 +13,8 @@ from __future__ import annotations
 
 from rtrl.wrappers.delay import ActionDelay
 from rtrl.wrappers.layout import ObservationLayout
+from rtrl.wrappers.previous import PreviousAction
 from rtrl.wrappers.rtmdp import RealTimeMDP
 from rtrl.wrappers.tbmdp import TurnBasedMDP
 
-__all__ = ["ActionDelay", "ObservationLayout", "RealTimeMDP", "TurnBasedMDP"]
+__all__ = ["ActionDelay", "ObservationLayout", "PreviousAction", "RealTimeMDP", "TurnBasedMDP"]
