@@ -214,3 +214,62 @@ def test_env_action_space_is_the_box_inside_rescale_action() -> None:
         gym.wrappers.RescaleAction(gym.make("Pendulum-v1"), np.float32(-1.0), np.float32(1.0))
     )
     assert env_action_space(clipped) is None
+
+
+IMAGE = spaces.Box(0, 255, (8, 8), np.uint8)
+VECTOR = spaces.Box(-1.0, 1.0, (3,), np.float64)
+
+
+@pytest.mark.parametrize(
+    ("state", "form"),
+    [
+        (VECTOR, "flat"),
+        (IMAGE, "dict"),
+        (spaces.Box(0, 255, (8, 8, 3), np.uint8), "dict"),
+        (spaces.Box(0, 255, (8,), np.uint8), "flat"),  # a uint8 vector is no image
+        (spaces.Box(0.0, 1.0, (8, 8), np.float32), "flat"),  # nor a float matrix
+        (spaces.Dict({"a": VECTOR, "b": VECTOR}), "flat"),  # a Dict of vectors stays flat
+        (spaces.Dict({"image": IMAGE, "speed": VECTOR}), "dict"),
+    ],
+)
+def test_auto_observation_form_is_dict_for_states_with_an_image(
+    state: spaces.Space[Any], form: str
+) -> None:
+    from rtrl.envs.make import observation_form
+
+    assert observation_form(EnvConfig(), state) == form
+    assert observation_form(EnvConfig(observation="flat"), state) == "flat"
+    assert observation_form(EnvConfig(observation="dict"), state) == "dict"
+
+
+class DictEnv(gym.Env[Any, np.ndarray]):
+    """A Dict observation: a uint8 image, a float64 vector and an int64 counter."""
+
+    observation_space = spaces.Dict(
+        {"image": IMAGE, "speed": VECTOR, "count": spaces.Box(0, 9, (1,), np.int64)}
+    )
+    action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict]:
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_only_float_parts_are_cast_and_images_keep_their_dtype() -> None:
+    from rtrl.envs.make import cast_floats
+
+    env = cast_floats(DictEnv())
+    space = env.observation_space
+    assert space["image"].dtype == np.uint8
+    assert space["speed"].dtype == np.float32
+    assert space["count"].dtype == np.int64
+    obs, _ = env.reset(seed=0)
+    assert obs["image"].dtype == np.uint8
+    assert obs["speed"].dtype == np.float32
+    assert obs["count"].dtype == np.int64
+    assert space.contains(obs)
+    cartpole = cast_floats(gym.make("CartPole-v1"))  # a float Box: cast as before
+    assert cartpole.observation_space.dtype == np.float32

@@ -63,8 +63,8 @@ class EnvConfig:
 
     observation: Literal["auto", "flat", "dict"] = "auto"
     """Observation form of the real-time (or previous_action) wrapper: flat (one float32
-    vector), dict (the state's parts and "action", images kept as uint8) or auto: dict for a
-    Dict state or an image (a uint8 Box of 2 or 3 dimensions), else flat."""
+    vector), dict (the state's parts and "action", images kept as uint8) or auto: dict when
+    the state holds an image (a uint8 Box of 2 or 3 dimensions), else flat."""
 
     previous_action: bool = False
     """Turn-based only (ignored with real_time, whose observation holds the pending action):
@@ -160,10 +160,14 @@ def is_image(space: spaces.Space[Any]) -> bool:
 
 
 def observation_form(config: EnvConfig, state_space: spaces.Space[Any]) -> Literal["flat", "dict"]:
-    """``config.observation``, with ``"auto"`` resolved for ``state_space`` (see the field)."""
+    """``config.observation``, with ``"auto"`` resolved for ``state_space``: ``"dict"`` when
+    it holds an image (:func:`is_image`, itself or a part of a ``Dict``), so that frames are
+    not flattened into float32 vectors; ``"flat"`` otherwise (a ``Dict`` of vectors too)."""
     if config.observation != "auto":
         return config.observation
-    return "dict" if isinstance(state_space, spaces.Dict) or is_image(state_space) else "flat"
+    if isinstance(state_space, spaces.Dict):
+        return "dict" if any(is_image(sub) for sub in state_space.spaces.values()) else "flat"
+    return "dict" if is_image(state_space) else "flat"
 
 
 def _is_float64(space: spaces.Space[Any]) -> bool:
