@@ -13,7 +13,10 @@ a small CPU size (64 × 64, batch 32, one update every 4 steps), it measures in 
   speed these give (warm-up excluded);
 - ``bytes_per_transition``: one replay slot (each frame stored once).
 
-    python benchmarks/driving.py [--threads 1] [--updates 5] [--json out.json]
+With ``--bf16`` every configuration is measured again with the agents' ``bf16`` opt-in
+(matrix products and convolutions in bfloat16 under autocast: fast on CPUs with AMX).
+
+    python benchmarks/driving.py [--threads 1] [--updates 5] [--bf16] [--json out.json]
 
 Nothing else should run on the machine meanwhile; the torch thread count is fixed.
 """
@@ -39,12 +42,16 @@ SIZES = {  # name: (image size, batch, update_every)
 }
 
 
-def measure(agent_name: str, size: str, updates: int, collect: int) -> dict[str, Any]:
+def measure(
+    agent_name: str, size: str, updates: int, collect: int, bf16: bool = False
+) -> dict[str, Any]:
     image, batch, every = SIZES[size]
     kwargs = {} if image is None else {"size": image}
     env = make_env(EnvConfig("rtrl/Driving-v0", env_kwargs=kwargs))
     agent_class, config_class = (SAC, SACConfig) if agent_name == "sac" else (RTAC, RTACConfig)
-    config = config_class(batch_size=batch, hidden_sizes=(512, 512), entropy_scale=0.05, lr=2e-4)
+    config = config_class(
+        batch_size=batch, hidden_sizes=(512, 512), entropy_scale=0.05, lr=2e-4, bf16=bf16
+    )
     agent = agent_class.from_env(config, env)
     buffer = ReplayBuffer(env.observation_space, env.action_space, collect + 1)
     obs, _ = env.reset(seed=0)
@@ -71,6 +78,7 @@ def measure(agent_name: str, size: str, updates: int, collect: int) -> dict[str,
     return {
         "agent": agent_name,
         "size": size,
+        "precision": "bf16" if bf16 else "fp32",
         "image": list(env.observation_space["image"].shape),
         "batch": batch,
         "update_every": every,
@@ -85,13 +93,14 @@ def measure(agent_name: str, size: str, updates: int, collect: int) -> dict[str,
 
 def table(rows: list[dict[str, Any]]) -> str:
     header = (
-        "| agent | size | image | batch | update every | env step ms | act ms (median / p99) "
-        "| update ms | steps/s | bytes/transition |"
+        "| agent | size | precision | image | batch | update every | env step ms "
+        "| act ms (median / p99) | update ms | steps/s | bytes/transition |"
     )
-    lines = [header, "|" + "---|" * 10]
+    lines = [header, "|" + "---|" * 11]
     for r in rows:
         lines.append(
-            f"| {r['agent']} | {r['size']} | {r['image'][0]}×{r['image'][1]} | {r['batch']} "
+            f"| {r['agent']} | {r['size']} | {r['precision']} | {r['image'][0]}×{r['image'][1]} "
+            f"| {r['batch']} "
             f"| {r['update_every']} | {r['env_ms']} | {r['act_ms_median']} / {r['act_ms_p99']} "
             f"| {r['update_ms']} | {r['steps_per_s']} | {r['bytes_per_transition']:,} |"
         )
@@ -103,12 +112,17 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads [default: 1]")
     parser.add_argument("--updates", type=int, default=5, help="timed updates [default: 5]")
     parser.add_argument("--collect", type=int, default=300, help="env steps [default: 300]")
+    parser.add_argument(
+        "--bf16", action="store_true", help="also measure the updates in bfloat16 (--bf16)"
+    )
     parser.add_argument("--json", default=None, help="also write the rows to this file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    precisions = (False, True) if args.bf16 else (False,)
     rows = [
-        measure(agent, size, args.updates, args.collect)
+        measure(agent, size, args.updates, args.collect, bf16)
         for size in SIZES
+        for bf16 in precisions
         for agent in ("sac", "rtac")
     ]
     print(f"torch {torch.__version__}, {args.threads} thread(s)")

@@ -195,10 +195,14 @@ def test_pop_art_preserves_the_conv_critics_outputs() -> None:
     for _ in range(agent.popart.start_rescale):  # rescaling starts after these
         agent.popart.update_(torch.randn(64), layers)
     with torch.no_grad():
-        before = agent.popart.unnormalize(agent.critic.q(batch.obs, batch.action))
+        before = agent.popart.unnormalize(
+            agent.critic.q(agent.critic.encode(batch.obs), batch.action)
+        )
         for scale in (30.0, -50.0, 80.0):  # targets far from the initial statistics
             agent.popart.update_(torch.randn(64) * 10 + scale, layers)
-        after = agent.popart.unnormalize(agent.critic.q(batch.obs, batch.action))
+        after = agent.popart.unnormalize(
+            agent.critic.q(agent.critic.encode(batch.obs), batch.action)
+        )
     torch.testing.assert_close(after, before, rtol=1e-4, atol=1e-4)
 
 
@@ -241,3 +245,40 @@ def test_rtac_on_images_needs_the_pending_action() -> None:
         RTAC(RTACConfig(hidden_sizes=(16,)), obs_space(action=False), ACTION_SPACE, LAYOUT)
     with pytest.raises(ValueError, match="needs the real-time observation"):
         RTAC(RTACConfig(hidden_sizes=(16,)), obs_space(), ACTION_SPACE, None)
+
+
+def test_conv_critics_share_one_conv_pass_per_observation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """SAC's critic and actor terms read the critics on the same observations: the convs run
+    once for both (and the frozen term still moves no critic parameter)."""
+    agent = make_sac()
+    critic = agent.critic
+    batch = pixel_batch()
+    assert isinstance(batch.obs, dict)
+    code = critic.encode(batch.obs)
+    torch.testing.assert_close(
+        critic.q(code, batch.action), critic(batch.obs, batch.action)[..., 0]
+    )
+    action = batch.action.clone().requires_grad_(True)
+    frozen = critic.q(code, action, frozen=True)
+    torch.testing.assert_close(frozen, critic.q(code, batch.action))
+    frozen.sum().backward()
+    assert action.grad is not None
+    assert float(action.grad.abs().sum()) > 0
+    assert all(p.grad is None for p in critic.parameters())
+
+    from rtrl.nn.conv import PixelEncoder
+
+    passes = 0
+    original = PixelEncoder.conv_features
+
+    def counted(self: PixelEncoder, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        nonlocal passes
+        passes += 1
+        return original(self, obs)
+
+    monkeypatch.setattr(PixelEncoder, "conv_features", counted)
+    noise = torch.randn(B, A, generator=torch.Generator().manual_seed(1))
+    y = agent.q_target(batch, noise)
+    assert passes == 3  # the actor and both target critics on s'
+    agent.losses(batch, y, noise)
+    assert passes == 6  # both critics once, the actor once, all on s

@@ -273,3 +273,9 @@ def test_only_float_parts_are_cast_and_images_keep_their_dtype() -> None:
     assert space.contains(obs)
     cartpole = cast_floats(gym.make("CartPole-v1"))  # a float Box: cast as before
     assert cartpole.observation_space.dtype == np.float32
+
+
+def test_driving_without_box2d_is_a_one_line_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "gymnasium.envs.box2d.car_racing", None)  # ImportError
+    with pytest.raises(EnvError, match=r"needs Box2D: pip install 'rtrl\[driving\]'"):
+        make_env(EnvConfig("rtrl/Driving-v0"))

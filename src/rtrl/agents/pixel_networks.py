@@ -8,7 +8,8 @@ run one loss for both:
 - :class:`PixelPolicy`: conv encoder → tanh-Gaussian head (SAC's actor, RTAC's separate
   actor);
 - :class:`PixelTwinQ`: two conv encoders with the action joined to the vector parts →
-  ``(E, B)`` Q values (SAC's critics), ``output_layer`` for Pop-Art;
+  ``(E, B)`` Q values (SAC's critics), ``output_layer`` for Pop-Art; ``q(encode(obs), a)``
+  runs the convs once for all the terms that read ``obs``;
 - :class:`PixelValues`: two conv encoders → ``(E, B, 1)`` state values (RTAC's separate
   value networks);
 - RTAC's merged networks are :class:`~rtrl.agents.rtac_networks.MergedActorCritic` on an
@@ -20,7 +21,7 @@ None of them can run as a numpy policy: acting goes through torch, and export re
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -102,14 +103,29 @@ class PixelValues(nn.Module):
         return self.head(self.encoders(obs, extra, frozen=frozen), frozen=frozen)
 
 
+class PixelCode(NamedTuple):
+    """What :meth:`PixelTwinQ.encode` computed once for a batch: each member's conv features."""
+
+    features: list[torch.Tensor]
+    obs: Mapping[str, torch.Tensor]
+
+
 class PixelTwinQ(PixelValues):
-    """SAC's twin conv critics ``Q_i(x, a)``: the action joins the vector parts."""
+    """SAC's twin conv critics ``Q_i(x, a)``: the action joins the vector parts.
+
+    ``q(encode(obs), action)``: the conv pass is done once per batch of observations, and
+    both the critic term and the actor's frozen term read it.
+    """
 
     def __init__(self, pixels: PixelInput, action_dim: int, hidden_sizes: Sequence[int]) -> None:
         super().__init__(pixels, hidden_sizes, extra_dim=action_dim)
 
-    def q(
-        self, obs: Mapping[str, torch.Tensor], action: torch.Tensor, *, frozen: bool = False
-    ) -> torch.Tensor:
-        """``(E, B)`` Q values of ``action`` ``(B, A)`` at ``obs``."""
-        return self(obs, action, frozen=frozen).squeeze(-1)
+    def encode(self, obs: Mapping[str, torch.Tensor]) -> PixelCode:
+        """Both members' conv features of ``obs`` (with a graph when gradients are on)."""
+        return PixelCode(self.encoders.conv_features(obs), obs)
+
+    def q(self, code: PixelCode, action: torch.Tensor, *, frozen: bool = False) -> torch.Tensor:
+        """``(E, B)`` Q values of ``action`` ``(B, A)`` at the encoded observations;
+        ``frozen``: parameters (conv features included) as constants, gradient to ``action``."""
+        h = self.encoders.heads(code.features, code.obs, action, frozen=frozen)
+        return self.head(h, frozen=frozen).squeeze(-1)

@@ -114,9 +114,13 @@ class TwinQ(EnsembleMLP):
     def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: Sequence[int]) -> None:
         super().__init__(2, obs_dim + action_dim, hidden_sizes, 1)
 
-    def q(self, obs: Observation, action: torch.Tensor, *, frozen: bool = False) -> torch.Tensor:
+    def encode(self, obs: Observation) -> torch.Tensor:
+        """The observations themselves (the conv critics' ``encode`` runs their convs)."""
+        return flat(obs)
+
+    def q(self, obs: torch.Tensor, action: torch.Tensor, *, frozen: bool = False) -> torch.Tensor:
         """``(E, B)`` Q values of ``action`` ``(B, A)`` at ``obs`` ``(B, obs_dim)``."""
-        return self(torch.cat([flat(obs), action], -1), frozen=frozen).squeeze(-1)
+        return self(torch.cat([obs, action], -1), frozen=frozen).squeeze(-1)
 
 
 class SAC(OffPolicyAgent):
@@ -219,11 +223,12 @@ class SAC(OffPolicyAgent):
         """
         alpha = self.entropy_coefficient()
         obs = batch.obs
-        q = self.critic.q(obs, batch.action)  # (2, B)
+        encoded = self.critic.encode(obs)  # conv critics: one conv pass for (4) and (5)
+        q = self.critic.q(encoded, batch.action)  # (2, B)
         critic = mse_sum(q, self.popart.normalize(y))  # (3), (4)
 
         action, log_prob = self.actor(obs).reparameterize(noise)  # (5): ã ~ π(·|s)
-        q_pi = self.critic.q(obs, action, frozen=True).amin(0)
+        q_pi = self.critic.q(encoded, action, frozen=True).amin(0)
         actor = (alpha * log_prob - self.popart.unnormalize(q_pi)).mean()
         actor = self.popart.normalize(actor)
 
@@ -240,7 +245,7 @@ class SAC(OffPolicyAgent):
         """
         cfg, alpha = self.config, self.entropy_coefficient()
         next_action, next_log_prob = self.actor(batch.next_obs).reparameterize(noise)
-        q_next = self.critic_target.q(batch.next_obs, next_action)
+        q_next = self.critic_target.q(self.critic_target.encode(batch.next_obs), next_action)
         q_next = self.popart_target.unnormalize(q_next.amin(0))
         bootstrap = cfg.gamma * (1.0 - batch.terminated)
         return cfg.reward_scale * batch.reward + bootstrap * (q_next - alpha * next_log_prob)

@@ -9,7 +9,8 @@ stay uint8 in the replay buffer), four convolutions with kernels (8, 4, 4, 4), s
 (and an extra input such as a critic's action) joined to the conv features, then fully
 connected ReLU layers (the paper: two of 512). :class:`EnsembleEncoder` holds ``E`` of
 them (twin critics, RTAC's twin networks) and returns ``(E, B, H)`` like
-:class:`~rtrl.nn.EnsembleMLP`.
+:class:`~rtrl.nn.EnsembleMLP`; its conv features and fully connected heads can also be run
+apart, so that terms that read the same observation share one conv pass.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
-from torch.func import functional_call
 
 from rtrl.nn.networks import check_sizes
 
@@ -116,7 +117,22 @@ class PixelEncoder(nn.Module):
         self, obs: Mapping[str, torch.Tensor], extra: torch.Tensor | None = None
     ) -> torch.Tensor:
         """``(B, H)`` features of the observations ``obs`` (and ``extra`` ``(B, extra_dim)``)."""
-        features = self.convs(self.pixels.image(obs)).flatten(1)
+        return self.head(self.conv_features(obs), obs, extra)
+
+    def conv_features(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The flattened conv stack output ``(B, F)`` of the images of ``obs``."""
+        return self.convs(self.pixels.image(obs)).flatten(1)
+
+    def head(
+        self,
+        features: torch.Tensor,
+        obs: Mapping[str, torch.Tensor],
+        extra: torch.Tensor | None = None,
+        *,
+        frozen: bool = False,
+    ) -> torch.Tensor:
+        """The fully connected part on conv ``features`` ``(B, F)``, ``obs``'s vector parts
+        and ``extra`` → ``(B, H)``; ``frozen``: parameters as constants."""
         parts = [features]
         if self.pixels.vector_keys:
             parts.append(self.pixels.vector(obs))
@@ -124,7 +140,12 @@ class PixelEncoder(nn.Module):
             parts.append(extra)
         x = torch.cat(parts, -1)
         for layer in self.fc:
-            x = torch.relu(layer(x))
+            assert isinstance(layer, nn.Linear)
+            weight: torch.Tensor = layer.weight
+            bias: torch.Tensor = layer.bias
+            if frozen:
+                weight, bias = weight.detach(), bias.detach()
+            x = torch.relu(F.linear(x, weight, bias))
         return x
 
 
@@ -156,9 +177,35 @@ class EnsembleEncoder(nn.Module):
             extra: ``(B, extra_dim)`` joined with the vector parts, or None.
             frozen: the parameters as constants (gradients flow to ``extra`` only).
         """
-        return torch.stack(
-            [self.member(obs, i, extra, frozen=frozen) for i in range(len(self.members))]
-        )
+        return self.heads(self.conv_features(obs, frozen=frozen), obs, extra, frozen=frozen)
+
+    def conv_features(
+        self, obs: Mapping[str, torch.Tensor], *, frozen: bool = False
+    ) -> list[torch.Tensor]:
+        """Each member's conv features ``(B, F)``; ``frozen``: without a graph (the images
+        need no gradient, so the parameters' is all a graph would carry)."""
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
+            return [self._member(i).conv_features(obs) for i in range(len(self.members))]
+
+    def heads(
+        self,
+        features: list[torch.Tensor],
+        obs: Mapping[str, torch.Tensor],
+        extra: torch.Tensor | None = None,
+        *,
+        frozen: bool = False,
+    ) -> torch.Tensor:
+        """Each member's fully connected part on its own conv ``features`` → ``(E, B, H)``.
+
+        ``frozen`` also detaches ``features``, so that conv features computed once with a
+        graph (for a loss that trains the convs) serve a frozen term too.
+        """
+        outputs = []
+        for i, member_features in enumerate(features):
+            if frozen:
+                member_features = member_features.detach()
+            outputs.append(self._member(i).head(member_features, obs, extra, frozen=frozen))
+        return torch.stack(outputs)
 
     def member(
         self,
@@ -169,8 +216,12 @@ class EnsembleEncoder(nn.Module):
         frozen: bool = False,
     ) -> torch.Tensor:
         """Member ``index`` alone → ``(B, H)``."""
+        encoder = self._member(index)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
+            features = encoder.conv_features(obs)
+        return encoder.head(features, obs, extra, frozen=frozen)
+
+    def _member(self, index: int) -> PixelEncoder:
         encoder = self.members[index]
-        if not frozen:
-            return encoder(obs, extra)
-        detached = {name: p.detach() for name, p in encoder.named_parameters()}
-        return functional_call(encoder, detached, (obs, extra))
+        assert isinstance(encoder, PixelEncoder)
+        return encoder
