@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -48,19 +50,20 @@ def pixel_batch(seed: int = 0, chosen: list[float] | None = None) -> Batch:
         action=torch.rand(B, A, generator=g) * 2 - 1,
         reward=torch.randn(B, generator=g),
         next_obs=random_obs(g),
-        terminated=torch.tensor([0.0, 1.0, 0.0, 0.0, 0.0]),
+        terminated=torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0]),  # a chosen row (late ones: 1, 3)
         truncated=torch.zeros(B),
         extras=extras,
     )
 
 
-def make_rtac(separate: bool = False, **overrides: object) -> RTAC:
-    config = RTACConfig(hidden_sizes=(16,), separate=separate, beta=0.3, **overrides)  # type: ignore[arg-type]
+def make_rtac(separate: bool = False, **overrides: Any) -> RTAC:
+    config = RTACConfig(**{"hidden_sizes": (16,), "separate": separate, "beta": 0.3, **overrides})
     return RTAC(config, obs_space(), ACTION_SPACE, LAYOUT, seed=3)
 
 
-def make_sac() -> SAC:
-    return SAC(SACConfig(hidden_sizes=(16,), entropy_scale=0.3), obs_space(), ACTION_SPACE, seed=3)
+def make_sac(entropy_scale: float = 0.3) -> SAC:
+    config = SACConfig(hidden_sizes=(16,), entropy_scale=entropy_scale)
+    return SAC(config, obs_space(), ACTION_SPACE, seed=3)
 
 
 def rtac_losses(agent: RTAC, batch: Batch):  # type: ignore[no-untyped-def]
@@ -226,6 +229,8 @@ def test_conv_agents_act_through_torch_and_refuse_numpy_export(agent_name: str) 
         agent.act({"image": obs["image"]})
     with pytest.raises(ValueError, match="shape"):
         agent.act({**obs, "image": obs["image"][:-1]})
+    with pytest.raises(ValueError, match="dtype float32"):  # would truncate to zeros
+        agent.act({**obs, "image": obs["image"].astype(np.float32) / 255})
     with pytest.raises(ValueError, match="NumpyPolicy cannot express"):
         agent.numpy_policy()
 
@@ -243,6 +248,11 @@ def test_conv_agent_state_dict_round_trip() -> None:
 def test_rtac_on_images_needs_the_pending_action() -> None:
     with pytest.raises(ValueError, match="observation='dict'"):
         RTAC(RTACConfig(hidden_sizes=(16,)), obs_space(action=False), ACTION_SPACE, LAYOUT)
+    wide = gym.spaces.Dict(
+        {**obs_space(action=False).spaces, "action": gym.spaces.Box(-1, 1, (A + 1,), np.float32)}
+    )
+    with pytest.raises(ValueError, match="width 2"):  # a pending action of another width
+        RTAC(RTACConfig(hidden_sizes=(16,)), wide, ACTION_SPACE, LAYOUT)
     with pytest.raises(ValueError, match="needs the real-time observation"):
         RTAC(RTACConfig(hidden_sizes=(16,)), obs_space(), ACTION_SPACE, None)
 
@@ -282,3 +292,29 @@ def test_conv_critics_share_one_conv_pass_per_observation(monkeypatch: pytest.Mo
     assert passes == 3  # the actor and both target critics on s'
     agent.losses(batch, y, noise)
     assert passes == 6  # both critics once, the actor once, all on s
+
+
+@pytest.mark.parametrize("agent_name", ["rtac", "rtac-separate", "sac"])
+def test_policy_gradient_reaches_the_policy_through_the_action(agent_name: str) -> None:
+    """Without the entropy term, the policy's only gradient is the one through ã into the
+    frozen value of (s_{t+1}, ã) (RTAC) or Q(s, ã) (SAC): it must arrive."""
+    batch = pixel_batch()
+    if agent_name == "sac":
+        agent = make_sac(entropy_scale=0.0)
+        noise = torch.randn(B, A, generator=torch.Generator().manual_seed(2))
+        agent.losses(batch, agent.q_target(batch, noise), noise).actor.backward()
+        policy = list(agent.actor.parameters())
+        values = list(agent.critic.parameters())
+    else:
+        rtac = make_rtac(separate=agent_name.endswith("separate"), entropy_scale=0.0)
+        rtac_losses(rtac, batch).policy.backward()
+        model = rtac.model
+        if isinstance(model, SeparateActorCritic):
+            policy, values = list(model.actor.parameters()), list(model.critic.parameters())
+        else:
+            assert isinstance(model, MergedActorCritic)
+            assert isinstance(model.trunk, EnsembleEncoder)
+            policy = [*model.trunk.members[0].parameters(), *model.policy_heads[0].parameters()]
+            values = [model.value_head.weight, model.value_head.bias]
+    assert grad_mass(policy) > 0
+    assert grad_mass(values) == 0.0

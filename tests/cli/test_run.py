@@ -100,3 +100,51 @@ def test_bench_latency_reports_each_acting_path(run_dir: Path) -> None:
         bad = run_rtrl("bench", *flags)
         assert bad.returncode == 2
         assert len(bad.stderr.strip().splitlines()) == 1
+
+
+class Recorder:
+    """An agent that records the observation it is asked to act on."""
+
+    def __init__(self) -> None:
+        self.seen: object = None
+
+    def act(self, obs: object, deterministic: bool = False) -> str:
+        assert deterministic
+        self.seen = obs
+        return "action"
+
+
+@pytest.mark.parametrize(
+    ("real_time", "previous_action", "form", "expected"),
+    [
+        (True, False, "flat", [1.0, 2.0, 3.0, 9.0]),  # RTMDP agents take x = (s, a)
+        (False, True, "flat", [1.0, 2.0, 3.0, 9.0]),  # so do agents that saw a_{t-1}
+        (False, False, "flat", [1.0, 2.0, 3.0]),  # a plain turn-based one gets s alone
+        (True, False, "dict", {"image": 1, "velocity": 2, "action": 9}),
+        (False, True, "dict", {"image": 1, "velocity": 2, "action": 9}),
+        (False, False, "dict", {"image": 1, "velocity": 2}),
+    ],
+)
+def test_loop_policy_gives_each_agent_the_observation_it_trained_on(
+    real_time: bool, previous_action: bool, form: str, expected: object
+) -> None:
+    import numpy as np
+    from gymnasium import spaces
+
+    from rtrl.cli.run import loop_policy
+    from rtrl.envs import EnvConfig
+
+    agent = Recorder()
+    env = EnvConfig(real_time=real_time, previous_action=previous_action)
+    state_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+    policy = loop_policy(agent, env, state_space, form)
+    x = (
+        np.array([1.0, 2.0, 3.0, 9.0], np.float32)
+        if form == "flat"
+        else {"image": 1, "velocity": 2, "action": 9}
+    )
+    assert policy(x) == "action"
+    if form == "flat":
+        np.testing.assert_array_equal(agent.seen, expected)
+    else:
+        assert agent.seen == expected

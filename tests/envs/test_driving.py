@@ -35,7 +35,7 @@ def test_spaces_and_dtypes(env: Driving) -> None:
     space = env.observation_space
     assert isinstance(space, gym.spaces.Dict)
     assert list(space) == ["image", "velocity"]
-    assert space["image"] == gym.spaces.Box(0, 255, (ROAD_ROWS, 96), np.uint8)
+    assert space["image"] == gym.spaces.Box(0, 255, (84, 96), np.uint8)  # 12 rows cropped
     assert space["velocity"].shape == (1,)
     assert space["velocity"].dtype == np.float32
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -50,8 +50,8 @@ def test_image_is_the_cropped_grayscale_frame(env: Driving) -> None:
     env.reset(seed=0)
     frame, *_ = env.env.step(np.zeros(3))  # CarRacing's own RGB frame
     obs = env.observation(frame)
-    r, g, b = (frame[:ROAD_ROWS, :, i].astype(np.float64) for i in range(3))
-    expected = np.rint(0.299 * r + 0.587 * g + 0.114 * b).astype(np.uint8)
+    r, g, b = (frame[:ROAD_ROWS, :, i].astype(np.int64) for i in range(3))
+    expected = ((299 * r + 587 * g + 114 * b + 500) // 1000).astype(np.uint8)  # half up
     np.testing.assert_array_equal(obs["image"], expected)
     # the dashboard strip (speed, ABS, steering bars) lies below the crop: it is black
     assert frame[ROAD_ROWS:, :, :].mean() < frame[:ROAD_ROWS].mean()

@@ -271,11 +271,44 @@ def test_only_float_parts_are_cast_and_images_keep_their_dtype() -> None:
     assert obs["speed"].dtype == np.float32
     assert obs["count"].dtype == np.int64
     assert space.contains(obs)
-    cartpole = cast_floats(gym.make("CartPole-v1"))  # a float Box: cast as before
-    assert cartpole.observation_space.dtype == np.float32
+    echo = cast_floats(gym.make(ECHO64))  # a float64 Box: cast as before
+    assert echo.observation_space.dtype == np.float32
+    assert echo.reset(seed=0)[0].dtype == np.float32
 
 
 def test_driving_without_box2d_is_a_one_line_error(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "gymnasium.envs.box2d.car_racing", None)  # ImportError
     with pytest.raises(EnvError, match=r"needs Box2D: pip install 'rtrl\[driving\]'"):
         make_env(EnvConfig("rtrl/Driving-v0"))
+
+
+class ImageEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A bare uint8 image observation, as raw CarRacing-v3 gives."""
+
+    observation_space = IMAGE
+    action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[Any, dict]:
+        super().reset(seed=seed)
+        return np.full((8, 8), 7, np.uint8), {}
+
+    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict]:
+        return np.full((8, 8), 200, np.uint8), 0.0, False, False, {}
+
+
+def test_make_env_keeps_a_bare_image_uint8() -> None:
+    gym.register("rtrl-test/Image-v0", entry_point=ImageEnv)
+    try:
+        real_time = make_env(EnvConfig("rtrl-test/Image-v0"))
+        assert list(real_time.observation_space) == ["observation", "action"]
+        assert real_time.observation_space["observation"] == IMAGE
+        obs, _ = real_time.reset(seed=0)
+        assert obs["observation"].dtype == np.uint8
+        turn_based = make_env(EnvConfig("rtrl-test/Image-v0", real_time=False))
+        assert turn_based.observation_space == IMAGE
+        turn_based.reset(seed=0)
+        obs, *_ = turn_based.step(np.zeros(2, np.float32))
+        assert obs.dtype == np.uint8
+        assert int(obs[0, 0]) == 200
+    finally:
+        del gym.registry["rtrl-test/Image-v0"]

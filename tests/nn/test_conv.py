@@ -95,3 +95,15 @@ def test_ensemble_members_and_frozen_gradients() -> None:
     assert extra.grad is not None
     assert float(extra.grad.abs().sum()) > 0
     assert all(p.grad is None for p in ensemble.parameters())
+
+
+def test_frozen_gradient_reaches_the_vector_parts_of_the_observation() -> None:
+    """RTAC's route: ã enters as obs["action"], a vector part, not as ``extra``."""
+    ensemble = EnsembleEncoder(2, PIXELS, (16,))
+    x = obs(4)
+    action = x["action"].clone().requires_grad_(True)
+    out = ensemble({**x, "action": action}, frozen=True)
+    out.sum().backward()
+    assert action.grad is not None
+    assert float(action.grad.abs().sum()) > 0
+    assert all(p.grad is None for p in ensemble.parameters())

@@ -195,6 +195,9 @@ def test_turn_based_setting_and_bad_clock_settings_are_refused(tmp_path):
     e = dataclasses.replace(e, env=dataclasses.replace(ENV, real_time=False))
     with pytest.raises(live.SpecError, match="no-real-time"):
         train_live(e, VIRTUAL)
+    with pytest.raises(live.SpecError, match="--update-every"):
+        train_live(spec(tmp_path, update_every=2), VIRTUAL)
+    assert not (tmp_path / "run").exists()
     with pytest.raises(ValueError, match="dt"):
         LiveConfig(dt=0)
     with pytest.raises(ValueError, match="wait"):

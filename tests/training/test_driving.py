@@ -83,6 +83,29 @@ def test_a_short_run_trains_from_uint8_frames(tmp_path: Path, agent: str, real_t
     assert frames[0].shape[1:] == (64, 64)
 
 
+def test_conv_runs_refuse_export_and_clocks_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rtrl.cli import main
+    from rtrl.realtime.live import LiveConfig, train_live
+    from rtrl.training.spec import SpecError
+
+    spec = driving_spec(tmp_path / "run", "rtac", steps=5, start_training=5, eval_every=5)
+    train(spec)
+    assert main(["export", str(spec.run_dir)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "\n" not in error
+    assert "NumpyPolicy cannot express" in error
+    assert main(["bench", "latency", str(spec.run_dir), "--calls", "20"]) == 0
+    table = capsys.readouterr().out
+    assert "| act |" in table
+    assert "numpy" not in table  # conv agents act through torch only
+    live = driving_spec(tmp_path / "live", "rtac", update_every=1)
+    with pytest.raises(SpecError, match="numpy snapshots"):
+        train_live(live, LiveConfig(dt=0.05, clock="virtual"))
+    assert not (tmp_path / "live").exists()
+
+
 def test_driving_episodes_replay_bit_for_bit() -> None:
     """Checkpoints at any step need an env that replays an episode from its seed and
     actions (rtrl.training.episode); CarRacing's Box2D does."""

@@ -28,6 +28,17 @@ def test_env_kwargs_round_trip_through_config_json(tmp_path: Path) -> None:
     assert RunSpec.from_dict(old).env == EnvConfig(id="Pendulum-v1", real_time=True)
 
 
+def test_runs_made_before_the_observation_form_existed_resume_flat(tmp_path: Path) -> None:
+    """Every run before EnvConfig.observation was flat, an image env too (which "auto" now
+    makes a dict): a config.json without the field reads as flat, one with it as written."""
+    spec = tiny_spec(tmp_path)
+    assert spec.env.observation == "auto"
+    assert RunSpec.from_dict(spec.to_dict()) == spec
+    old = spec.to_dict()
+    del old["env"]["observation"]
+    assert RunSpec.from_dict(old).env.observation == "flat"
+
+
 def test_changed_env_kwargs_refuse_to_resume(tmp_path: Path) -> None:
     spec = with_env_kwargs(tiny_spec(tmp_path / "run", steps=30), {"g": 5.0})
     assert train(spec).step == 30

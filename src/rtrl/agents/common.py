@@ -23,6 +23,7 @@ from rtrl.agents.config import config_to_dict
 from rtrl.agents.pixel_networks import pixel_input
 from rtrl.agents.wrapping import find_layout
 from rtrl.buffers.batch import Batch, Observation
+from rtrl.buffers.specs import FieldSpec, check_entry
 from rtrl.envs.make import env_action_space
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
@@ -303,11 +304,13 @@ class OffPolicyAgent:
             )
         batch = {}
         for key, sub in space.spaces.items():
-            array = np.asarray(obs[key], dtype=sub.dtype)
-            if array.shape != sub.shape:
-                raise ValueError(
-                    f"{self.name}.act expects obs[{key!r}] of shape {sub.shape}, got {array.shape}"
-                )
+            array = np.asarray(obs[key])
+            # the replay buffer's rule: a wrong shape, or a float value for a uint8 image
+            # (which would truncate silently), is refused
+            check_entry(
+                array, FieldSpec(tuple(sub.shape or ()), np.dtype(sub.dtype)), f"obs[{key!r}]"
+            )
+            array = array.astype(sub.dtype, copy=False)
             batch[key] = torch.from_numpy(array).to(self.device).unsqueeze(0)
         return batch
 

@@ -144,9 +144,14 @@ def run(args: argparse.Namespace) -> int:
     form = observation_form(spec.env, env.observation_space)
     policy = loop_policy(agent, spec.env, env.observation_space, form)
     if not spec.env.real_time:
+        seen = (
+            "saw the previous action, not the one being applied"
+            if spec.env.previous_action
+            else "ignores the action being applied"
+        )
         print(
             f"warning: {args.run_dir} was trained in the turn-based setting (E): its policy "
-            "ignores the action being applied, so it acts one step late",
+            f"{seen}, so it acts one step late",
             file=sys.stderr,
         )
     safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)

@@ -8,10 +8,11 @@ pygame-ce wheels) is the closest task that can. :class:`Driving` turns it into t
 * **Observation** ``{"image": uint8 (H, W), "velocity": float32 (1,)}``. The image is
   CarRacing's own 96 × 96 RGB frame (``state_pixels``, never an upscaled or private
   render) with the dashboard strip (its bottom 12 rows: speed, ABS and steering bars)
-  cropped off, 84 × 96 by default, in grayscale ``round(0.299 R + 0.587 G + 0.114 B)``
-  (ITU-R BT.601 luma), optionally resized bilinearly to ``size``. The velocity is the
+  cropped off, 84 × 96 by default, in grayscale ``0.299 R + 0.587 G + 0.114 B`` rounded
+  half up (ITU-R BT.601 luma), optionally resized bilinearly to ``size``. The velocity is the
   car body's forward speed, ``hull.linearVelocity`` projected on its heading (Box2D
-  units per second; negative when reversing), read from the simulator, not the pixels.
+  units per second; negative only if the car slides backwards: CarRacing has no reverse
+  gear), read from the simulator, not the pixels.
 * **Action** ``(steering, gas-brake)`` in ``[-1, 1]²``: steering as CarRacing's first
   control; gas-brake ``g`` becomes gas ``max(g, 0)`` and brake ``max(−g, 0)``, so the car
   never brakes and accelerates at once (the paper's two controls on CarRacing's three).
@@ -52,13 +53,15 @@ DRIVING_ID = "rtrl/Driving-v0"
 ROAD_ROWS = 84
 #: CarRacing's frames per second (its ``FPS``); the zoom-in lasts one second.
 ZOOM_FRAMES = 50
-#: ITU-R BT.601 luma weights of R, G, B.
-LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+#: ITU-R BT.601 luma weights of R, G, B, in thousandths.
+LUMA_PER_MILLE = np.array([299, 587, 114], dtype=np.int32)
 
 
 def grayscale(frame: np.ndarray) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB → ``(H, W)`` uint8 luma, rounded."""
-    return np.rint(frame.astype(np.float32) @ LUMA).astype(np.uint8)
+    """``(H, W, 3)`` uint8 RGB → ``(H, W)`` uint8 luma ``0.299 R + 0.587 G + 0.114 B``,
+    rounded half up, in exact integer arithmetic."""
+    weighted = frame.astype(np.int32) @ LUMA_PER_MILLE
+    return ((weighted + 500) // 1000).astype(np.uint8)
 
 
 def _axis_weights(source: int, target: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -253,7 +253,14 @@ def make_model(name: str, config: BenchConfig) -> Any:
         return model
     agent, agent_config = rtrl_agent_config(name)
     env = make_env(EnvConfig(id=config.env, real_time=config.real_time or agent == "rtac"))
-    return AGENTS[agent][0].from_env(agent_config, env, device=config.device)
+    model = AGENTS[agent][0].from_env(agent_config, env, device=config.device)
+    if model.pixels is not None:
+        env.close()
+        raise ValueError(
+            f"rtrl bench compares training on flat observations; {config.env!r} has images "
+            "(conv networks): measure them with python benchmarks/driving.py"
+        )
+    return model
 
 
 def device_update_call(model: Any) -> Callable[[], Any]:

@@ -108,16 +108,25 @@ def act_latencies(model: Any, n: int) -> dict[str, tuple[float, float]]:
     """``{path: (median µs, p99 µs)}`` of one observation → one action, after warm-up.
 
     rtrl agents: ``act`` (deterministic, stochastic) and the numpy export loaded from its
-    ``.npz`` (deterministic, stochastic); SB3 models: ``predict``.
+    ``.npz`` (deterministic, stochastic), conv agents ``act`` only (torch; they have no
+    numpy form); SB3 models: ``predict``.
     """
     rng = np.random.default_rng(0)
-    if hasattr(model, "update"):
+    calls: dict[str, Callable[[], Any]]
+    if getattr(model, "pixels", None) is not None:  # conv networks: torch acting only
+        model.observation_space.seed(0)
+        image_obs = model.observation_space.sample()
+        calls = {
+            "act": lambda: model.act(image_obs, True),
+            "act_stochastic": lambda: model.act(image_obs),
+        }
+    elif hasattr(model, "update"):
         obs = rng.standard_normal(model.obs_dim).astype(np.float32)
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "policy.npz"
             model.numpy_policy().save(path)
             policy = NumpyPolicy.load(path, seed=0)
-        calls: dict[str, Callable[[], Any]] = {
+        calls = {
             "act": lambda: model.act(obs, True),
             "act_stochastic": lambda: model.act(obs),
             "numpy": lambda: policy.act(obs, True),

@@ -34,14 +34,14 @@ def conv_output_shape(height: int, width: int) -> tuple[int, int, int]:
     """``(channels, h, w)`` of the conv stack's output for an ``height × width`` image.
 
     Raises:
-        ValueError: for an image too small for the four convolutions (at least 36 × 36).
+        ValueError: for an image too small for the four convolutions (at least 50 × 50).
     """
     h, w = height, width
     for kernel, stride in zip(KERNELS, STRIDES, strict=True):
         h, w = (h - kernel) // stride + 1, (w - kernel) // stride + 1
     if h < 1 or w < 1:
         raise ValueError(
-            f"an image of {height} x {width} is too small for the conv stack (>= 36 x 36)"
+            f"an image of {height} x {width} is too small for the conv stack (>= 50 x 50)"
         )
     return CHANNELS[-1], h, w
 
