@@ -318,3 +318,31 @@ def test_policy_gradient_reaches_the_policy_through_the_action(agent_name: str) 
             values = [model.value_head.weight, model.value_head.bias]
     assert grad_mass(policy) > 0
     assert grad_mass(values) == 0.0
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("agent_name", ["sac", "rtac"])
+def test_conv_agents_update_and_act_on_cuda(agent_name: str) -> None:
+    def build(device: str) -> SAC | RTAC:
+        if agent_name == "sac":
+            return SAC(SACConfig(hidden_sizes=(16,)), obs_space(), ACTION_SPACE, device=device)
+        return RTAC(
+            RTACConfig(hidden_sizes=(16,)), obs_space(), ACTION_SPACE, LAYOUT, device=device
+        )
+
+    agent = build("cuda")
+    for seed in range(3):
+        batch = pixel_batch(seed).map(lambda t: t.to("cuda"))
+        assert batch.obs["image"].dtype == torch.uint8  # type: ignore[index]
+        metrics = agent.update(batch)
+    assert all(torch.isfinite(v) for v in metrics.values())
+    obs = {
+        "image": np.full((H, W), 128, np.uint8),
+        "velocity": np.array([2.0], np.float32),
+        "action": np.zeros(A, np.float32),
+    }
+    cpu = build("cpu")
+    with pytest.warns(UserWarning, match="random stream"):
+        cpu.load_state_dict(agent.state_dict())
+    np.testing.assert_allclose(cpu.act(obs, True), agent.act(obs, True), atol=1e-4)
