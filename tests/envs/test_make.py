@@ -297,18 +297,18 @@ class ImageEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 def test_make_env_keeps_a_bare_image_uint8() -> None:
-    gym.register("rtrl-test/Image-v0", entry_point=ImageEnv)
+    gym.register("rtrl-test/BareImage-v0", entry_point=ImageEnv)
     try:
-        real_time = make_env(EnvConfig("rtrl-test/Image-v0"))
+        real_time = make_env(EnvConfig("rtrl-test/BareImage-v0"))
         assert list(real_time.observation_space) == ["observation", "action"]
         assert real_time.observation_space["observation"] == IMAGE
         obs, _ = real_time.reset(seed=0)
         assert obs["observation"].dtype == np.uint8
-        turn_based = make_env(EnvConfig("rtrl-test/Image-v0", real_time=False))
+        turn_based = make_env(EnvConfig("rtrl-test/BareImage-v0", real_time=False))
         assert turn_based.observation_space == IMAGE
         turn_based.reset(seed=0)
         obs, *_ = turn_based.step(np.zeros(2, np.float32))
         assert obs.dtype == np.uint8
         assert int(obs[0, 0]) == 200
     finally:
-        del gym.registry["rtrl-test/Image-v0"]
+        del gym.registry["rtrl-test/BareImage-v0"]
