@@ -48,8 +48,9 @@ class EnvConfig:
     """Which environment to build and in which interaction setting."""
 
     id: str = "Pendulum-v1"
-    """Any registered Gymnasium id with a continuous (Box) action space, MuJoCo included;
-    "module:EnvName-v0" imports module (which registers EnvName-v0) first."""
+    """Any registered Gymnasium id with a continuous (Box) action space, MuJoCo included, and
+    rtrl/Driving-v0 (CarRacing from pixels, docs/driving.md); "module:EnvName-v0" imports
+    module (which registers EnvName-v0) first."""
 
     real_time: bool = True
     """Wrap in RealTimeMDP (the action chosen at step t is applied at t+1)."""
