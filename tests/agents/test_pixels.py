@@ -151,6 +151,9 @@ def test_sac_conv_losses_reach_only_their_networks() -> None:
     loss.critic.backward(retain_graph=True)
     assert grad_mass(list(agent.actor.parameters())) == 0.0
     assert grad_mass(list(agent.critic.parameters())) > 0
+    # the shared conv pass keeps its graph for the critic term: every conv layer trains
+    for member in agent.critic.encoders.members:
+        assert all(grad_mass([p]) > 0 for p in member.convs.parameters())
     agent.optimizer.zero_grad(set_to_none=True)
     loss.actor.backward()
     assert grad_mass(list(agent.actor.parameters())) > 0

@@ -10,7 +10,6 @@ from tests.cli_runner import run_rtrl
 from tests.experiments.test_curves import write_run, write_sweep
 
 
-@pytest.mark.slow  # the real tiny sweep takes ~20 s; written sweeps cover the rest
 def test_plot_of_a_real_sweep(tiny_sweep: Path, tmp_path: Path) -> None:
     result = run_rtrl("plot", str(tiny_sweep), "--out", str(tmp_path / "fig.png"))
     assert result.returncode == 0, result.stderr

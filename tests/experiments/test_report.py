@@ -115,7 +115,6 @@ def test_supported_needs_significance_on_half_the_envs() -> None:
     assert verdict(claim, [], 6) == "not covered (0 of 6 envs)"
 
 
-@pytest.mark.slow  # the real tiny sweep takes ~20 s; written sweeps cover the rest
 def test_report_of_a_real_sweep(tiny_sweep: Path, tmp_path: Path) -> None:
     result = run_rtrl("report", str(tiny_sweep), "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr

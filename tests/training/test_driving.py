@@ -100,6 +100,10 @@ def test_conv_runs_refuse_export_and_clocks_in_one_line(
     table = capsys.readouterr().out
     assert "| act |" in table
     assert "numpy" not in table  # conv agents act through torch only
+    assert main(["bench", "--env", "rtrl/Driving-v0", "--agents", "rtac", "--steps", "5"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "\n" not in error
+    assert "benchmarks/driving.py" in error
     live = driving_spec(tmp_path / "live", "rtac", update_every=1)
     with pytest.raises(SpecError, match="numpy snapshots"):
         train_live(live, LiveConfig(dt=0.05, clock="virtual"))

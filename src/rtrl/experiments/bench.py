@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 
 from rtrl.envs import EnvConfig, make_env
 from rtrl.experiments.bench_timing import (
@@ -130,8 +131,10 @@ def run_bench(config: BenchConfig, echo: Callable[[str], None] = print) -> list[
 
     Raises:
         DeviceError: ``config.device`` is not available here.
+        ValueError: an env with image observations (see :func:`check_flat_observations`).
     """
     check_device(config.device)
+    check_flat_observations(config.env)
     keep_freed_memory()  # as rtrl train does; SB3, in this process, gains alike
     threads = torch.get_num_threads()
     if config.threads > 0:
@@ -253,14 +256,21 @@ def make_model(name: str, config: BenchConfig) -> Any:
         return model
     agent, agent_config = rtrl_agent_config(name)
     env = make_env(EnvConfig(id=config.env, real_time=config.real_time or agent == "rtac"))
-    model = AGENTS[agent][0].from_env(agent_config, env, device=config.device)
-    if model.pixels is not None:
+    return AGENTS[agent][0].from_env(agent_config, env, device=config.device)
+
+
+def check_flat_observations(env_id: str) -> None:
+    """``ValueError`` for an env whose real-time observation is a dict (images, conv
+    networks): the bench and its SB3 contestant measure flat observations only."""
+    env = make_env(EnvConfig(id=env_id))
+    try:
+        if isinstance(env.observation_space, spaces.Dict):
+            raise ValueError(
+                f"rtrl bench compares training on flat observations; {env_id!r} has images "
+                "(conv networks): measure them with python benchmarks/driving.py"
+            )
+    finally:
         env.close()
-        raise ValueError(
-            f"rtrl bench compares training on flat observations; {config.env!r} has images "
-            "(conv networks): measure them with python benchmarks/driving.py"
-        )
-    return model
 
 
 def device_update_call(model: Any) -> Callable[[], Any]:

@@ -93,10 +93,9 @@ class RunSpec:
         fields = {
             k: tuple(v) if isinstance(v, list) else v for k, v in data["agent_config"].items()
         }
-        # Runs made before EnvConfig.observation existed all used the flat form (an image
-        # Box too, which "auto" now makes a dict).
-        env = {"observation": "flat", **data["env"]}
-        return cls(agent, EnvConfig(**env), config_class(**fields), TrainConfig(**data["train"]))
+        return cls(
+            agent, EnvConfig(**data["env"]), config_class(**fields), TrainConfig(**data["train"])
+        )
 
 
 def build_agent(spec: RunSpec, env: Any) -> Any:
