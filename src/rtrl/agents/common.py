@@ -20,10 +20,9 @@ import torch
 from torch import nn
 
 from rtrl.agents.config import config_to_dict
-from rtrl.agents.pixel_networks import pixel_input
+from rtrl.agents.pixel_networks import dict_batch_of_one, pixel_input
 from rtrl.agents.wrapping import find_layout
 from rtrl.buffers.batch import Batch, Observation
-from rtrl.buffers.specs import FieldSpec, check_entry
 from rtrl.envs.make import env_action_space
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
@@ -63,17 +62,6 @@ def flat(obs: Observation) -> torch.Tensor:
     if not isinstance(obs, torch.Tensor):
         raise TypeError("this network takes flat observations, got a dict of tensors")
     return obs
-
-
-def observation_input(space: gym.Space[Any], agent: str) -> tuple[int, PixelInput | None]:
-    """``(obs_dim, None)`` for a flat 1-D ``Box``, ``(0, pixels)`` for a dict with an image.
-
-    Raises:
-        ValueError: for any other space (the message says what is supported).
-    """
-    if isinstance(space, gym.spaces.Dict):
-        return 0, pixel_input(space, agent)
-    return flat_obs_dim(space, agent), None
 
 
 @contextlib.contextmanager
@@ -134,7 +122,11 @@ class OffPolicyAgent:
         self.layout = layout
         self.observation_space = observation_space
         # A flat Box: MLPs and numpy acting; a Dict with an image: conv nets, torch acting.
-        self.obs_dim, self.pixels = observation_input(observation_space, self.name)
+        self.pixels: PixelInput | None = None
+        if isinstance(observation_space, gym.spaces.Dict):
+            self.obs_dim, self.pixels = 0, pixel_input(observation_space, self.name)
+        else:
+            self.obs_dim = flat_obs_dim(observation_space, self.name)
         self.action_dim = box_action_dim(action_space, self.name)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(derive_seed(seed, "sampling"))
@@ -295,24 +287,7 @@ class OffPolicyAgent:
             x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
             self._check_obs_shape(tuple(x.shape))
             return x.unsqueeze(0)
-        space = self.observation_space
-        assert isinstance(space, gym.spaces.Dict)
-        if not isinstance(obs, dict) or obs.keys() != space.spaces.keys():
-            got = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
-            raise ValueError(
-                f"{self.name}.act expects a dict with keys {list(space.spaces)}, got {got}"
-            )
-        batch = {}
-        for key, sub in space.spaces.items():
-            array = np.asarray(obs[key])
-            # the replay buffer's rule: a wrong shape, or a float value for a uint8 image
-            # (which would truncate silently), is refused
-            check_entry(
-                array, FieldSpec(tuple(sub.shape or ()), np.dtype(sub.dtype)), f"obs[{key!r}]"
-            )
-            array = array.astype(sub.dtype, copy=False)
-            batch[key] = torch.from_numpy(array).to(self.device).unsqueeze(0)
-        return batch
+        return dict_batch_of_one(self.observation_space, obs, self.device, f"{self.name}.act")
 
     def _check_obs_shape(self, shape: tuple[int, ...]) -> None:
         if shape != (self.obs_dim,):

@@ -28,6 +28,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
+from rtrl.buffers.specs import FieldSpec, check_entry
 from rtrl.envs.make import is_image
 from rtrl.nn import EnsembleLinear, TanhGaussian, TanhGaussianHead
 from rtrl.nn.conv import EnsembleEncoder, PixelEncoder, PixelInput
@@ -64,6 +65,29 @@ def pixel_input(space: spaces.Space[Any], agent: str) -> PixelInput:
         dims.append(int(sub.shape[0]))
     shape = tuple(int(d) for d in space.spaces[images[0]].shape)  # type: ignore[union-attr]
     return PixelInput(images[0], shape, tuple(keys), tuple(dims))
+
+
+def dict_batch_of_one(
+    space: spaces.Space[Any], obs: Any, device: torch.device, where: str
+) -> dict[str, torch.Tensor]:
+    """One dict observation as a batch of one on ``device``, each part in its space's dtype.
+
+    Raises:
+        ValueError: for other keys, a wrong shape, or a float value for a uint8 image (the
+            replay buffer's rule: it would truncate silently); ``where`` names the caller.
+    """
+    assert isinstance(space, spaces.Dict)
+    if not isinstance(obs, dict) or obs.keys() != space.spaces.keys():
+        got = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
+        raise ValueError(f"{where} expects a dict with keys {list(space.spaces)}, got {got}")
+    batch = {}
+    for key, sub in space.spaces.items():
+        array = np.asarray(obs[key])
+        spec = FieldSpec(tuple(sub.shape or ()), np.dtype(sub.dtype))
+        check_entry(array, spec, f"obs[{key!r}]")
+        array = array.astype(sub.dtype, copy=False)
+        batch[key] = torch.from_numpy(array).to(device).unsqueeze(0)
+    return batch
 
 
 class PixelPolicy(nn.Module):

@@ -35,7 +35,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from gymnasium import spaces
 
 from rtrl.agents import Agent
 from rtrl.buffers import BufferDropped, BufferStore, ReplayBuffer
@@ -58,7 +57,7 @@ from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
-from rtrl.training.run_dir import RunDir, RunDirError, config_differences
+from rtrl.training.run_dir import RunDir, RunDirError, check_observation_form, config_differences
 from rtrl.training.spec import AGENTS, RunSpec, SpecError, build_agent
 from rtrl.training.state import LoopState
 from rtrl.training.threads import FixedThreads, ThreadTuner, choose_threads, single_threaded_numpy
@@ -120,7 +119,11 @@ class Trainer:
         self.spec, self.run_dir, self.config = spec, run_dir, spec.train
         keep_freed_memory()  # no page faults on the update's activations (rtrl.nn.runtime)
         self.env = make_env(spec.env)
-        self._check_observation_form(run_dir.read_config())  # before the agent is built
+        try:  # before the agent is built
+            check_observation_form(run_dir.read_config(), spec, self.env, run_dir.root)
+        except RunDirError:
+            self.env.close()
+            raise
         self.eval_env = make_env(spec.env)
         agent_class = AGENTS[spec.agent][0]
         seed = self.config.seed
@@ -159,25 +162,6 @@ class Trainer:
                 f"run folder {str(self.run_dir.root)!r} holds a run with a different config: "
                 f"{'; '.join(differences)}; pass --force to continue it anyway or choose "
                 "another --out"
-            )
-
-    def _check_observation_form(self, stored: dict[str, Any] | None) -> None:
-        """Refuses the one field default that changed meaning: a run made before
-        ``EnvConfig.observation`` existed saw the flat form, and ``"auto"`` now gives an env
-        with images the dict form (uint8 frames, conv networks), which its checkpoint
-        cannot load. For every other env ``"auto"`` is the flat form, as before."""
-        env = None if stored is None else stored.get("env")
-        if (
-            isinstance(env, dict)
-            and "observation" not in env
-            and self.spec.env.observation == "auto"
-            and isinstance(self.env.observation_space, spaces.Dict)
-        ):
-            self.env.close()
-            raise RunDirError(
-                f"the run in {str(self.run_dir.root)!r} was made before rtrl kept images as "
-                "uint8 dict observations: it trained on the flat form; continue it with "
-                "--observation flat (with --resume: --force --observation flat)"
             )
 
     def run(self) -> RunResult:

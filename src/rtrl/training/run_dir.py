@@ -24,6 +24,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import IO, Any
 
+import gymnasium as gym
+
 from rtrl.durable import write_json_atomic
 
 CONFIG_FILE = "config.json"
@@ -197,3 +199,36 @@ def environment_versions() -> dict[str, str]:
     except (OSError, subprocess.SubprocessError):
         versions["git_commit"] = "unknown"
     return versions
+
+
+def check_observation_form(
+    stored: dict[str, Any] | None, spec: Any, env: gym.Env[Any, Any], root: Path
+) -> None:
+    """Refuses the one config default that changed meaning.
+
+    A run made before ``EnvConfig.observation`` existed (its ``config.json`` lacks the
+    field) saw the flat form; ``"auto"`` now gives an env with images the dict form
+    (uint8 frames, conv networks), which its checkpoint cannot load. For every other env
+    ``"auto"`` is the flat form, as before, so those runs compare equal.
+
+    Args:
+        stored: the run folder's config.json (None for a new folder).
+        spec: the :class:`~rtrl.training.spec.RunSpec` about to run.
+        env: the env built for ``spec``.
+        root: the run folder, for the message.
+
+    Raises:
+        RunDirError: naming ``--observation flat`` as the way to continue.
+    """
+    stored_env = None if stored is None else stored.get("env")
+    if (
+        isinstance(stored_env, dict)
+        and "observation" not in stored_env
+        and spec.env.observation == "auto"
+        and isinstance(env.observation_space, gym.spaces.Dict)
+    ):
+        raise RunDirError(
+            f"the run in {str(root)!r} was made before rtrl kept images as uint8 dict "
+            "observations: it trained on the flat form; continue it with --observation flat "
+            "(with --resume: --force --observation flat)"
+        )
