@@ -14,29 +14,19 @@ from typing import Any, Final
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.core import ActType, ObsType
 
 from rtrl.wrappers.layout import ObservationLayout
 from rtrl.wrappers.spaces import (
     ActionSpace,
     Form,
-    check_action_space,
-    check_dict_key,
-    check_form,
-    check_state_space,
+    augment,
+    augmented_space,
+    check_augmentation,
     chosen_action,
-    concat_boxes,
-    default_initial_action,
-    dict_form,
-    dict_form_space,
-    flat_box,
     flat_dim,
-    flatten,
     stack_actions,
-    stacked_space,
     to_builtin,
-    validate_initial_action,
 )
 
 
@@ -123,15 +113,9 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
                 ``initial_action`` outside the action space.
         """
         k = check_k(k)
-        form = check_form(observation)
-        action_space = check_action_space(env.action_space)
-        check_state_space(env.observation_space, form)
-        if form == "dict" and k > 0:
-            check_dict_key(env.observation_space, "action", type(self).__name__)
-        if initial_action is not None:
-            c = validate_initial_action(action_space, initial_action)
-        else:  # k = 0 never uses c, so an unbounded Box needs none there
-            c = default_initial_action(action_space) if k > 0 else None
+        form, action_space, c = check_augmentation(
+            env, observation, initial_action, type(self).__name__, k
+        )
         gym.utils.RecordConstructorArgs.__init__(
             self, k=k, initial_action=to_builtin(initial_action), observation=form
         )
@@ -145,14 +129,8 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
         )
         self._env_action_space: Final[ActionSpace] = action_space
         if k > 0:
-            self.observation_space = self._augmented_space(env.observation_space)
+            self.observation_space = augmented_space(form, env.observation_space, action_space, k)
         self._pending: deque[Any] = deque()
-
-    def _augmented_space(self, state_space: spaces.Space[Any]) -> spaces.Space[Any]:
-        if self.form == "dict":
-            pending = stacked_space(self._env_action_space, self.k)
-            return dict_form_space(state_space, "action", pending)
-        return concat_boxes([flat_box(state_space)] + [flat_box(self._env_action_space)] * self.k)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -181,9 +159,7 @@ class ActionDelay(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.RecordC
 
     def _observe(self, state: ObsType) -> Any:
         """``s ⊕ pending`` in the chosen form; never aliases the stored actions."""
-        if self.form == "dict":
-            pending = stack_actions(self._env_action_space, list(self._pending))
-            return dict_form(self.env.observation_space, state, "action", pending)
-        parts = [flatten(self.env.observation_space, state)]
-        parts += [flatten(self._env_action_space, action) for action in self._pending]
-        return np.concatenate(parts)
+        pending = list(self._pending)
+        return augment(
+            self.form, self.env.observation_space, state, self._env_action_space, pending
+        )

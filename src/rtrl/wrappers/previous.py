@@ -5,27 +5,18 @@ from __future__ import annotations
 from typing import Any, Final
 
 import gymnasium as gym
-import numpy as np
 from gymnasium import spaces
 from gymnasium.core import ActType, ObsType
 
 from rtrl.wrappers.spaces import (
     ActionSpace,
     Form,
-    check_action_space,
-    check_dict_key,
-    check_form,
-    check_state_space,
+    augment,
+    augmented_space,
+    check_augmentation,
     chosen_action,
-    concat_boxes,
-    default_initial_action,
-    dict_form,
-    dict_form_space,
-    flat_box,
-    flatten,
     stack_actions,
     to_builtin,
-    validate_initial_action,
 )
 
 
@@ -73,15 +64,9 @@ class PreviousAction(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Reco
         Raises:
             ValueError: as :class:`~rtrl.wrappers.RealTimeMDP`.
         """
-        form = check_form(observation)
-        action_space = check_action_space(env.action_space)
-        check_state_space(env.observation_space, form)
-        if form == "dict":
-            check_dict_key(env.observation_space, "action", type(self).__name__)
-        if initial_action is None:
-            c = default_initial_action(action_space)
-        else:
-            c = validate_initial_action(action_space, initial_action)
+        form, action_space, c = check_augmentation(
+            env, observation, initial_action, type(self).__name__
+        )
         gym.utils.RecordConstructorArgs.__init__(
             self, initial_action=to_builtin(initial_action), observation=form
         )
@@ -89,10 +74,8 @@ class PreviousAction(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Reco
         self.form: Final[Form] = form
         self.initial_action: Final[Any] = c
         self._env_action_space: Final[ActionSpace] = action_space
-        self.observation_space: spaces.Space[Any] = (
-            dict_form_space(env.observation_space, "action", action_space)
-            if form == "dict"
-            else concat_boxes([flat_box(env.observation_space), flat_box(action_space)])
+        self.observation_space: spaces.Space[Any] = augmented_space(
+            form, env.observation_space, action_space, 1
         )
         self._previous: Any = None
 
@@ -114,11 +97,5 @@ class PreviousAction(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Reco
         return self._observe(obs), float(reward), bool(terminated), bool(truncated), info
 
     def _observe(self, state: ObsType) -> Any:
-        previous = stack_actions(self._env_action_space, [self._previous])  # a fresh copy
-        if self.form == "dict":
-            return dict_form(self.env.observation_space, state, "action", previous)
-        parts = [
-            flatten(self.env.observation_space, state),
-            flatten(self._env_action_space, previous),
-        ]
-        return np.concatenate(parts)
+        space = self._env_action_space
+        return augment(self.form, self.env.observation_space, state, space, [self._previous])

@@ -17,7 +17,7 @@ to the action dtype and validated here; ``Box`` actions are clipped into the spa
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -230,3 +230,59 @@ def to_builtin(value: Any) -> Any:
     if isinstance(value, np.ndarray | np.generic):
         return value.tolist()
     return value
+
+
+class Augmentation(NamedTuple):
+    """What a wrapper that adds actions to the observation checked in its constructor."""
+
+    form: Form
+    action_space: ActionSpace
+    initial_action: Any
+    """``c`` (``None`` when no action is shown: ``ActionDelay(k=0)``)."""
+
+
+def check_augmentation(
+    env: Any, observation: object, initial_action: Any, wrapper: str, k: int = 1
+) -> Augmentation:
+    """The checks of a wrapper that shows ``k`` actions next to the state, in their order.
+
+    Raises:
+        ValueError: an unknown form, an unsupported space, a ``Dict`` state with a key
+            ``"action"`` in the dict form (``k ≥ 1``), an unbounded Box action space
+            without ``initial_action``, or an ``initial_action`` outside the action space.
+    """
+    form = check_form(observation)
+    action_space = check_action_space(env.action_space)
+    check_state_space(env.observation_space, form)
+    if form == "dict" and k > 0:
+        check_dict_key(env.observation_space, "action", wrapper)
+    if initial_action is not None:
+        c = validate_initial_action(action_space, initial_action)
+    else:  # k = 0 never uses c, so an unbounded Box needs none there
+        c = default_initial_action(action_space) if k > 0 else None
+    return Augmentation(form, action_space, c)
+
+
+def augmented_space(
+    form: Form, state_space: spaces.Space[Any], action_space: ActionSpace, k: int
+) -> spaces.Space[Any]:
+    """The space of ``s ⊕ a_1 ⊕ … ⊕ a_k`` (flat) or ``{**s, "action": pending}`` (dict)."""
+    if form == "dict":
+        return dict_form_space(state_space, "action", stacked_space(action_space, k))
+    return concat_boxes([flat_box(state_space)] + [flat_box(action_space)] * k)
+
+
+def augment(
+    form: Form,
+    state_space: spaces.Space[Any],
+    state: Any,
+    action_space: ActionSpace,
+    actions: Sequence[Any],
+) -> Any:
+    """An element of :func:`augmented_space`: ``state`` with ``actions`` (oldest first),
+    never aliasing the actions passed."""
+    if form == "dict":
+        return dict_form(state_space, state, "action", stack_actions(action_space, actions))
+    parts = [flatten(state_space, state)]
+    parts += [flatten(action_space, action) for action in actions]
+    return np.concatenate(parts)
