@@ -4,6 +4,9 @@ beside a wall-clock loop without blocking it."""
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -21,7 +24,7 @@ from rtrl.realtime import (
     WallClock,
 )
 from rtrl.realtime.acting import store
-from rtrl.realtime.learner import Learner, SnapshotBoard, SnapshotPolicy
+from rtrl.realtime.learner import Learner, LearnerStuck, SnapshotBoard, SnapshotPolicy
 
 TINY = RTACConfig(hidden_sizes=(16, 16), batch_size=8)
 
@@ -121,6 +124,37 @@ def test_a_failing_learner_is_reported():
         learner.stop()
     with pytest.raises(ValueError, match="publish_every"):
         Learner(Broken(), Full(), SnapshotBoard(None), 4, 1, publish_every=0)
+
+
+def test_a_learner_stuck_in_an_update_is_reported_after_the_timeout_and_can_be_waited_for():
+    release, entered = threading.Event(), threading.Event()
+
+    class Hanging:
+        def update(self, batch):
+            entered.set()
+            release.wait(30)  # a conv update on a CPU, or a hung kernel
+            return {}
+
+    class Full:
+        def __len__(self):
+            return 100
+
+        def sample(self, n):
+            return None
+
+    learner = Learner(
+        Hanging(), Full(), SnapshotBoard(None), batch_size=4, start_training=1, publish_every=9
+    )
+    learner.start()
+    assert entered.wait(10)
+    started = time.perf_counter()
+    with pytest.raises(LearnerStuck, match=r"still in an update after 0\.2 s"):
+        learner.stop(timeout=0.2)
+    assert 0.2 <= time.perf_counter() - started < 5
+    assert learner.running  # it still runs: a thread cannot be killed
+    release.set()
+    learner.stop(timeout=10)  # waits again, and now it ends (after one update: no snapshot)
+    assert not learner.running
 
 
 class Constant:

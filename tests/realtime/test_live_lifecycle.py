@@ -14,7 +14,8 @@ import pytest
 from rtrl.buffers import BufferStore, ReplayBuffer
 from rtrl.envs import EnvConfig, make_env
 from rtrl.realtime import SteppedWorld, live, live_lifecycle
-from rtrl.realtime.live import LiveStopped, train_live
+from rtrl.realtime.learner import Learner, LearnerStuck
+from rtrl.realtime.live import LiveFailed, LiveStopped, train_live
 from rtrl.training.checkpoint import latest_checkpoint
 from tests.realtime.test_live import ENV, VIRTUAL, rows, spec
 
@@ -72,6 +73,24 @@ def test_a_second_signal_during_the_final_checkpoint_stops_at_once_without_it(
     assert resumed.status == "finished"
 
 
+def test_a_learner_stuck_at_the_stop_leaves_no_checkpoint_of_its_torn_agent(tmp_path, monkeypatch):
+    def stuck(self, timeout=None):  # type: ignore[no-untyped-def]
+        raise LearnerStuck("the learner thread is still in an update after 60 s")
+
+    monkeypatch.setattr(Learner, "stop", stuck)
+    run_spec = spec(tmp_path, steps=150, eval_at_start=False, checkpoint_every=100)
+    with pytest.raises(LiveFailed, match="no checkpoint; the run resumes from step 100"):
+        train_live(run_spec, VIRTUAL)
+    run = tmp_path / "run"
+    assert latest_checkpoint(run / "checkpoint").name == "step-0000000100"
+    assert not (run / "finished.json").exists()
+    monkeypatch.undo()
+    resumed = train_live(
+        spec(tmp_path, steps=150, eval_at_start=False, checkpoint_every=100), VIRTUAL
+    )
+    assert resumed.status == "finished"
+
+
 def test_the_evaluation_schedule_resumes(tmp_path, monkeypatch):
     """Due at 150 (episodes end at multiples of 100), interrupted at 170 before the episode
     end: the resumed run evaluates at its first episode end (270), then for 300 (at 370)."""
@@ -84,7 +103,7 @@ def test_the_evaluation_schedule_resumes(tmp_path, monkeypatch):
 
 
 def test_no_second_final_evaluation_after_a_death_before_the_finish_marker(tmp_path, monkeypatch):
-    write = live.write_json_atomic
+    write = live_lifecycle.write_json_atomic
 
     def dying(path, data):  # type: ignore[no-untyped-def]
         if Path(path).name == "finished.json":
@@ -92,7 +111,7 @@ def test_no_second_final_evaluation_after_a_death_before_the_finish_marker(tmp_p
         return write(path, data)
 
     with monkeypatch.context() as patch:
-        patch.setattr(live, "write_json_atomic", dying)
+        patch.setattr(live_lifecycle, "write_json_atomic", dying)
         with pytest.raises(SystemExit):
             train_live(spec(tmp_path, steps=200, eval_at_start=False), VIRTUAL)
     again = train_live(spec(tmp_path, steps=200, eval_at_start=False), VIRTUAL)

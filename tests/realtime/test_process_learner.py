@@ -29,15 +29,9 @@ from rtrl.buffers import ReplayBuffer, SharedReplayBuffer, shared
 from rtrl.envs import EnvConfig, make_env
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn.numpy_policy import NumpyPolicy
-from rtrl.realtime.learner import (
-    Learner,
-    SharedSnapshotBoard,
-    Snapshot,
-    SnapshotBlock,
-    SnapshotBoard,
-    SnapshotPolicy,
-)
+from rtrl.realtime.learner import Learner, Snapshot, SnapshotBoard, SnapshotPolicy
 from rtrl.realtime.process_learner import ProcessLearner, SyncPoint, make_learner
+from rtrl.realtime.shared_board import SharedSnapshotBoard, SnapshotBlock
 
 TINY = RTACConfig(hidden_sizes=(16, 16), batch_size=32)
 ROOT = Path(__file__).resolve().parents[2]

@@ -33,7 +33,7 @@ from typing import Any, NamedTuple
 from rtrl.buffers import SharedReplayBuffer
 from rtrl.buffers.shared import SharedBufferHandle
 from rtrl.buffers.windows import sample_batch
-from rtrl.realtime.learner import SnapshotBlock, SnapshotHandle
+from rtrl.realtime.shared_board import SnapshotBlock, SnapshotHandle
 
 #: Seconds between two sends of the metric sums (a non-finite one is sent at once).
 METRICS_PERIOD_S = 0.1

@@ -34,7 +34,6 @@ __all__ = [
     "train_live",
 ]
 
-import contextlib
 import dataclasses
 import shutil
 import signal
@@ -294,20 +293,49 @@ class LiveTrainer(LiveLifecycle):
     def _act_and_finish(self) -> LiveResult:
         """Act and learn until ``steps`` or a stop; then, in this order: the final
         evaluation (finished runs), the checkpoint, the finish marker, the timing plot."""
+        folder = self._start_acting()
+        state, start_step, started = self.state, self.state.step, time.perf_counter()
+        caller_threads = torch.get_num_threads()
+        failure, keep = None, False
+        try:
+            try:
+                failure, keep = self._act()
+            finally:  # also after a second signal (LiveStopped), which goes on up
+                torch.set_num_threads(caller_threads)
+                failure, stuck, timing = self._stop_acting(failure)
+            wall = time.perf_counter() - started
+            self._finish(start_step, failure, keep, stuck)
+        finally:
+            self._plot_timing(folder)  # last: a view of steps.csv
+        steps, updates = state.step - start_step, self.learner.updates
+        return LiveResult(
+            str(self.run_dir.root),
+            state.step,
+            "finished",
+            self.last_eval,
+            timing,
+            str(folder),
+            updates,
+            updates / wall if wall > 0 else 0.0,
+            updates / steps if steps else 0.0,
+        )
+
+    def _start_acting(self) -> Path:
+        """Writes the config, restores the snapshot version, opens the telemetry folder (its
+        path is returned) and the progress line."""
         self.run_dir.write_config(self.spec.to_dict())
         write_json_atomic(self.run_dir.root / LIVE_FILE, self.live.to_dict())
-        self._base_updates = self.state.updates
-        self._window_mark = (time.perf_counter(), self.state.step, self.state.updates, 0, 0)
+        state, seed = self.state, self.config.seed
+        self._base_updates = state.updates
+        self._window_mark = (time.perf_counter(), state.step, state.updates, 0, 0)
         self._late = self._off_ticks = 0
-        config, state, seed = self.config, self.state, self.config.seed
         if state.version:  # the restored agent, under the version it had
             policy = snapshot_policy(self.agent, derive_seed(seed, "snapshot", state.version))
             self.board.latest = Snapshot(state.version, policy)
-        self.threads = config.threads or 1
-        loop = self.loop
+        self.threads = self.config.threads or 1
         folder = next_folder(self.run_dir.root)
         self.telemetry = Telemetry(folder)
-        self.progress = Progress(config.steps, config.progress, start=state.step)
+        self.progress = Progress(self.config.steps, self.config.progress, start=state.step)
         if state.step:
             self.progress.message(f"resuming from step {state.step} (a new episode; not bit-exact)")
         if self.learner_note:
@@ -317,84 +345,41 @@ class LiveTrainer(LiveLifecycle):
                 "note: this run's replay buffer predates the ticks column: its off-tick steps "
                 "are counted but not left out of the losses"
             )
+        return folder
+
+    def _act(self) -> tuple[BaseException | None, bool]:
+        """The evaluation at start, then acting and learning until ``steps`` or a first stop.
+        Returns ``(failure, keep)``: what stopped the run (None: the end or a first stop)
+        and whether the state is still good after it (a diverged step was not stored); a
+        second signal's :class:`LiveStopped` goes on up."""
+        config, state, seed = self.config, self.state, self.config.seed
         sync = self.live.clock == "virtual"
-        start_step, started = state.step, time.perf_counter()
-        caller_threads = torch.get_num_threads()
-        failure: BaseException | None = None
-        keep = False  # a diverged run whose state is still good (a step that was not stored)
         try:
-            try:
-                with single_threaded_numpy():
-                    torch.set_num_threads(self.threads)
-                    if state.step == 0 and config.eval_at_start and not state.evaluation:
-                        self._evaluate()  # the untrained policy: R_random
-                    if state.step < config.steps:
-                        act_and_learn(
-                            loop,
-                            self.learner,
-                            self.buffer,
-                            config.steps - state.step,
-                            self.telemetry,
-                            updates_per_step=config.updates_per_step if sync else 0,
-                            threads=self.threads,
-                            seed_of=lambda i: derive_seed(seed, "live", i),
-                            on_step=self._on_step,
-                            on_episode=self._on_episode,
-                            first_episode=state.episode,
-                            should_stop=lambda: self._stop_signal is not None,
-                        )
-            except LiveStopped:
-                raise  # a second signal: at once, no checkpoint
-            except KeyboardInterrupt:  # raised by the world or the policy: a first stop
-                self._stop_signal = self._stop_signal or signal.SIGINT
-            except NonFiniteStep as error:  # not stored: the state before it is good
-                failure, keep = LiveDiverged(f"{error} at step {state.step + 1}"), True
-            except Exception as error:  # the world, the policy or the learner
-                failure = error
-            finally:
-                torch.set_num_threads(caller_threads)
-                with contextlib.suppress(Exception):  # a failed learner is the failure above
-                    self.learner.stop()
-                loop.actor.close()
-                if loop.safe_action is not None and not loop.world.can_wait:
-                    # whatever ended the run: a stop between episodes (in an evaluation or a
-                    # checkpoint) has sent nothing yet, and a finished run is left at rest
-                    with contextlib.suppress(Exception):
-                        loop.world.send(loop.safe_action)
-                loop.world.close()  # it stops moving (holding the safe action, if any)
-                self.progress.close()
-                timing = self.telemetry.close()
-            interrupted = self._stop_signal is not None and state.step < config.steps
-            wall = time.perf_counter() - started
-            state.episode += 1  # the episode cut by the end, a stop or a failure is not resumed
-            if failure is None and not interrupted and state.last_eval != state.step:
-                self._evaluate()  # at steps (a resumed finished run was evaluated already)
-            ran = state.step != start_step or state.last_checkpoint != state.step
-            if ran and (keep or not isinstance(failure, LiveDiverged)):  # never a diverged state
-                self._checkpoint()
-            where = f"a checkpoint at step {state.step} keeps the data so far"
-            if isinstance(failure, LiveDiverged):
-                self.run_dir.mark_diverged(state.step, str(failure))
-                raise failure
-            if interrupted:
-                raise LiveStopped(
-                    f"interrupted at step {state.step}; {where}; the same command resumes "
-                    "(from a new episode, not bit-exact)"
-                )
-            if failure is not None:
-                raise LiveFailed(f"stopped at step {state.step}: {failure}; {where}") from failure
-            write_json_atomic(self.run_dir.finished, {"steps": state.step})
-        finally:
-            self._plot_timing(folder)  # last: a view of steps.csv
-        steps = state.step - start_step
-        return LiveResult(
-            str(self.run_dir.root),
-            state.step,
-            "finished",
-            self.last_eval,
-            timing,
-            str(folder),
-            self.learner.updates,
-            self.learner.updates / wall if wall > 0 else 0.0,
-            self.learner.updates / steps if steps else 0.0,
-        )
+            with single_threaded_numpy():
+                torch.set_num_threads(self.threads)
+                if state.step == 0 and config.eval_at_start and not state.evaluation:
+                    self._evaluate()  # the untrained policy: R_random
+                if state.step < config.steps:
+                    act_and_learn(
+                        self.loop,
+                        self.learner,
+                        self.buffer,
+                        config.steps - state.step,
+                        self.telemetry,
+                        updates_per_step=config.updates_per_step if sync else 0,
+                        threads=self.threads,
+                        seed_of=lambda i: derive_seed(seed, "live", i),
+                        on_step=self._on_step,
+                        on_episode=self._on_episode,
+                        first_episode=state.episode,
+                        should_stop=lambda: self._stop_signal is not None,
+                    )
+        except LiveStopped:
+            raise  # a second signal: at once, no checkpoint
+        except KeyboardInterrupt:  # raised by the world or the policy: a first stop
+            self._stop_signal = self._stop_signal or signal.SIGINT
+        except NonFiniteStep as error:  # not stored: the state before it is good
+            return LiveDiverged(f"{error} at step {state.step + 1}"), True
+        except Exception as error:  # the world, the policy or the learner
+            return error, False
+        return None, False

@@ -2,9 +2,9 @@
 
 :class:`LiveLifecycle` holds what happens around the acting: the stored-config check
 (normalised as the turn-based loop's), restore (agent, buffer, logger), the train rows,
-evaluations and ``curve.png``, the loss check, the checkpoints, the two-stage stop and the
-timing plot. What is due is computed
-from the restored counters, so an evaluation or checkpoint due before an interruption
+evaluations and ``curve.png``, the loss check, the checkpoints, the two-stage stop, the
+stop of the learner and the world, the final path and the timing plot. What is due is
+computed from the restored counters, so an evaluation or checkpoint due before an interruption
 happens after the resume. :mod:`rtrl.realtime.live` builds the trainer and runs it.
 """
 
@@ -19,10 +19,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from rtrl.durable import write_json_atomic
 from rtrl.envs import derive_seed
+from rtrl.realtime.learner import LearnerStuck
 from rtrl.realtime.live_config import (
     LIVE_EXTRAS,
     LiveDiverged,
+    LiveFailed,
     LiveState,
     LiveStopped,
     read_live_config,
@@ -36,6 +39,7 @@ from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.lifecycle import (
     check_stored_config,
     checkpoint_to_restore,
+    resume_point,
     stopped_now_message,
 )
 from rtrl.training.plot import plot_run
@@ -60,6 +64,8 @@ class LiveLifecycle:
     learner: Any
     progress: Any
     eval_env: Any
+    loop: Any
+    telemetry: Any
     threads: int
     legacy_buffer: bool
     last_eval: dict[str, Any] | None
@@ -79,6 +85,59 @@ class LiveLifecycle:
         self._stop_signal = signum
         again = "Ctrl-C again" if signum == signal.SIGINT else "a second signal"
         self.progress.message(f"stopping after this step; {again} to stop now")
+
+    def _stop_acting(
+        self, failure: BaseException | None
+    ) -> tuple[BaseException | None, LearnerStuck | None, Any]:
+        """Stops the learner (with a timeout) and the actor, leaves a moving world at rest
+        and closes it, the progress line and the telemetry. Returns the failure (a learner's
+        added to none), the learner if it is stuck in an update, and the telemetry's
+        timing summary."""
+        loop, stuck = self.loop, None
+        try:
+            self.learner.stop()
+        except LearnerStuck as error:  # its agent may be mid-update: not to be saved
+            failure = stuck = error
+        except Exception as error:  # a failed learner is the failure already, if any
+            failure = failure or error
+        loop.actor.close()
+        if loop.safe_action is not None and not loop.world.can_wait:
+            # whatever ended the run: a stop between episodes (in an evaluation or a
+            # checkpoint) has sent nothing yet, and a finished run is left at rest
+            with contextlib.suppress(Exception):
+                loop.world.send(loop.safe_action)
+        loop.world.close()  # it stops moving (holding the safe action, if any)
+        self.progress.close()
+        return failure, stuck, self.telemetry.close()
+
+    def _finish(
+        self, start_step: int, failure: BaseException | None, keep: bool, stuck: object
+    ) -> None:
+        """The final path: the evaluation at ``steps`` (a finished run), the checkpoint
+        (never of a diverged state or a stuck learner's), then the finish marker, or the
+        error saying why the run stopped and where it resumes."""
+        config, state = self.config, self.state
+        interrupted = self._stop_signal is not None and state.step < config.steps
+        state.episode += 1  # the episode cut by the end, a stop or a failure is not resumed
+        if failure is None and not interrupted and state.last_eval != state.step:
+            self._evaluate()  # at steps (a resumed finished run was evaluated already)
+        ran = state.step != start_step or state.last_checkpoint != state.step
+        if ran and not stuck and (keep or not isinstance(failure, LiveDiverged)):
+            self._checkpoint()
+        where = f"a checkpoint at step {state.step} keeps the data so far"
+        if stuck:
+            where = f"no checkpoint; {resume_point(self.run_dir)}"
+        if isinstance(failure, LiveDiverged):
+            self.run_dir.mark_diverged(state.step, str(failure))
+            raise failure
+        if interrupted:
+            raise LiveStopped(
+                f"interrupted at step {state.step}; {where}; the same command resumes "
+                "(from a new episode, not bit-exact)"
+            )
+        if failure is not None:
+            raise LiveFailed(f"stopped at step {state.step}: {failure}; {where}") from failure
+        write_json_atomic(self.run_dir.finished, {"steps": state.step})
 
     def _plot_timing(self, folder: Path) -> None:
         if not (folder / "steps.csv").exists():

@@ -5,7 +5,7 @@ the updates in a child process started with "spawn" (:mod:`rtrl.realtime.learner
 design: docs/realtime.md, "A learner in its own process"). The child samples a
 :class:`~rtrl.buffers.SharedReplayBuffer` that the acting process alone writes; it writes a
 snapshot (``agent.numpy_policy()``'s layers) into a
-:class:`~rtrl.realtime.learner.SharedSnapshotBoard`'s block under a seqlock every
+:class:`~rtrl.realtime.shared_board.SharedSnapshotBoard`'s block under a seqlock every
 ``publish_every`` updates; it waits while it has done as many updates as a shared count
 allows (``budget()``, evaluated here at each :meth:`~ProcessLearner.check`, or
 :meth:`~ProcessLearner.allow`); it sends its metric sums and its failure's traceback
@@ -13,8 +13,7 @@ through a pipe, and the agent's whole state when asked (:meth:`~ProcessLearner.s
 checkpoints) or stopped. ``stop`` joins with a timeout, then terminates, then kills; the
 child ends with its parent, unlinking the shared blocks.
 
-:func:`make_learner` builds the buffer, the board and a learner of either kind (the
-thread learner, with a note, where a process cannot run).
+:func:`make_learner` builds either kind with its buffer and board (or falls back, noted).
 """
 
 from __future__ import annotations
@@ -31,8 +30,9 @@ from typing import Any, NamedTuple
 
 from rtrl.buffers import InsufficientMemoryError, ReplayBuffer, SharedReplayBuffer
 from rtrl.envs.seeding import derive_seed
-from rtrl.realtime.learner import Learner, SharedSnapshotBoard, Snapshot, SnapshotBoard
+from rtrl.realtime.learner import STOP_TIMEOUT_S, Learner, Snapshot, SnapshotBoard
 from rtrl.realtime.learner_child import Job, serve, thread_variables
+from rtrl.realtime.shared_board import SharedSnapshotBoard
 
 #: Seconds between ``terminate`` and ``kill`` of a child that did not stop in time.
 KILL_AFTER_S = 2.0
@@ -226,7 +226,7 @@ class ProcessLearner:
             raise RuntimeError(f"the learner's process sent no agent state in {timeout} s")
         return reply
 
-    def stop(self, timeout: float = 60.0) -> None:
+    def stop(self, timeout: float = STOP_TIMEOUT_S) -> None:
         """Stop the child after its current update, loading its agent's state into
         :attr:`agent`; after ``timeout`` seconds terminate it, then kill it.
 

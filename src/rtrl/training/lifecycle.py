@@ -59,8 +59,14 @@ def checkpoint_to_restore(run_dir: RunDir, steps: int) -> tuple[Path, dict[str, 
     return checkpoint, state
 
 
-def stopped_now_message(run_dir: RunDir, step: int) -> str:
-    """What a second stop signal says: the step reached and where the run resumes."""
+def resume_point(run_dir: RunDir) -> str:
+    """Where the run resumes from: "the run resumes from step N" (its latest checkpoint) or
+    "the run starts from scratch"."""
     latest = latest_checkpoint(run_dir.checkpoint)
     then = f"resumes from step {checkpoint_step(latest)}" if latest else "starts from scratch"
-    return f"stopped at step {step} without a checkpoint; the run {then}"
+    return f"the run {then}"
+
+
+def stopped_now_message(run_dir: RunDir, step: int) -> str:
+    """What a second stop signal says: the step reached and where the run resumes."""
+    return f"stopped at step {step} without a checkpoint; {resume_point(run_dir)}"
