@@ -13,6 +13,12 @@ paper's RTAC, 2 x 256) runs ``--steps`` steps in each case, in interleaved round
   (:class:`rtrl.realtime.process_learner.ProcessLearner`): the buffer in shared memory, the
   snapshots through its shared block, read by the loop's policy as the live trainer's
   (the cores are shared, the GIL is not).
+- ``process-<options>``, options joined by ``-``: ``every<n>`` publishes a snapshot every
+  ``n`` updates; ``pin`` puts the child on the last core and the acting process on the
+  others (``os.sched_setaffinity``); ``fifo<p>`` runs the loop's thread under
+  ``SCHED_FIFO`` at priority ``p`` (``LoopConfig.rt_priority``: root, ``CAP_SYS_NICE`` or
+  ``ulimit -r``). For example ``process-pin-fifo10``. ``alone-fifo10`` and
+  ``thread-5-fifo10`` work too.
 
 Per case: late steps, the median and p99 of |boundary error| and of the policy's compute
 time, the mean period, and the learner's updates/s.
@@ -23,6 +29,7 @@ time, the mean period, and the learner's updates/s.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -39,7 +46,15 @@ from rtrl.realtime.session import build_loop
 from rtrl.realtime.telemetry import Telemetry
 
 
-def filled_learner(kind: str, seed: int = 0) -> Learner | ProcessLearner:
+def _option(case: str, name: str, default: int) -> int:
+    """The number after ``-<name>`` in a case's name (``process-every4``: 4), or default."""
+    for part in case.split("-")[1:]:
+        if part.startswith(name) and part[len(name) :].isdigit():
+            return int(part[len(name) :])
+    return default
+
+
+def filled_learner(kind: str, seed: int = 0, publish_every: int = 1) -> Learner | ProcessLearner:
     """An RTAC learner (``kind`` "thread" or "process") on a buffer of 5 000 random
     Pendulum RTMDP transitions."""
     env = make_env(EnvConfig("Pendulum-v1"))
@@ -52,6 +67,7 @@ def filled_learner(kind: str, seed: int = 0) -> Learner | ProcessLearner:
         first,
         256,
         0,
+        publish_every=publish_every,
         seed=seed,
     )
     if note is not None:
@@ -66,17 +82,22 @@ def filled_learner(kind: str, seed: int = 0) -> Learner | ProcessLearner:
 
 def run_case(case: str, steps: int, dt: float) -> dict[str, Any]:
     learner = None
+    all_cores = os.sched_getaffinity(0)
     previous = sys.getswitchinterval()
     if case.startswith("thread"):
         sys.setswitchinterval(float(case.split("-")[1]) / 1000)
         learner = filled_learner("thread")
         learner.start(1)
-    elif case == "process":
-        learner = filled_learner("process")
+    elif case.startswith("process"):
+        learner = filled_learner("process", publish_every=_option(case, "every", 1))
         learner.start(1)
         while learner.updates == 0:  # started and updating
             learner.check()
             time.sleep(0.05)
+        if "-pin" in case:  # the child on the last core, this process on the others
+            cores = sorted(os.sched_getaffinity(0))
+            os.sched_setaffinity(learner._process.pid, cores[-1:])
+            os.sched_setaffinity(0, cores[:-1])  # this thread; threads started later inherit
     if learner is None:
         untrained = RTAC.from_env(RTACConfig(), make_env(EnvConfig("Pendulum-v1")))
         board = SnapshotBoard(untrained.numpy_policy(seed=0))
@@ -84,7 +105,9 @@ def run_case(case: str, steps: int, dt: float) -> dict[str, Any]:
         board = learner.board
     env = make_env(EnvConfig("Pendulum-v1", real_time=False))
     policy = SnapshotPolicy(board)
-    loop = build_loop(env, policy, LoopConfig(dt=dt), "wall", "moving", version=policy.version)
+    priority = _option(case, "fifo", 0) or None  # the loop's thread, while an episode runs
+    config = LoopConfig(dt=dt, rt_priority=priority)
+    loop = build_loop(env, policy, config, "wall", "moving", version=policy.version)
     telemetry = Telemetry(None)
     updates0 = learner.updates if learner else 0
     started = time.perf_counter()
@@ -111,6 +134,7 @@ def run_case(case: str, steps: int, dt: float) -> dict[str, Any]:
             learner.buffer.close()
             learner.board.close()  # their shared blocks
         sys.setswitchinterval(previous)
+        os.sched_setaffinity(0, all_cores)
     s = telemetry.summary()
     return {
         "case": case,

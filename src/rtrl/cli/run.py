@@ -108,6 +108,15 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         metavar="MS",
         help="modelled compute time per action, --clock virtual [default: 0]",
     )
+    group.add_argument(
+        "--rt-priority",
+        default=default("auto"),
+        metavar="P",
+        help="wall clock: the loop's thread under Linux's SCHED_FIFO at priority P (1-99) "
+        "while an episode runs, so that a learner or other work never delays a boundary; "
+        "auto: 10 where allowed (root, CAP_SYS_NICE or ulimit -r), else the normal "
+        "priority with a note; off: the normal priority [default: auto]",
+    )
 
 
 def check(args: argparse.Namespace) -> None:
@@ -134,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     from rtrl.envs.make import observation_form
     from rtrl.realtime.loop import LoopConfig
     from rtrl.realtime.plot import plot_timing
+    from rtrl.realtime.priority import resolve
     from rtrl.realtime.session import build_loop, next_folder, run_episodes
     from rtrl.realtime.telemetry import Telemetry, format_summary
     from rtrl.training.evaluate_run import load_run_agent
@@ -163,7 +173,15 @@ def run(args: argparse.Namespace) -> int:
     safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)
     if safe is not None and safe.shape != env.action_space.shape:
         raise UserError(f"--safe-action needs {env.action_space.shape} values, got {safe.size}")
-    config = LoopConfig(dt=args.dt, late=args.late, safe_action=safe, observation=form)
+    try:
+        priority, note = resolve(args.rt_priority if args.clock == "wall" else "off")
+    except ValueError as error:
+        raise UserError(str(error)) from None
+    if note is not None:
+        print(f"note: {note}", file=sys.stderr)
+    config = LoopConfig(
+        dt=args.dt, late=args.late, safe_action=safe, observation=form, rt_priority=priority
+    )
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
     loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)

@@ -9,7 +9,7 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from rtrl.cli.errors import UserError
 from rtrl.cli.evaluate import episodes
@@ -213,6 +213,7 @@ CLOCK_FLAGS = (
     "compute_ms",
     "max_updates_per_step",
     "learner",
+    "rt_priority",
 )
 
 
@@ -255,9 +256,21 @@ def live_config(args: argparse.Namespace, spec: Any) -> Any:
             compute_ms=args.compute_ms or 0.0,
             max_updates_per_step=args.max_updates_per_step,
             learner=args.learner,
+            rt_priority=_priority(args.rt_priority),
         )
     except ValueError as error:
         raise UserError(str(error)) from None
+
+
+def _priority(flag: str | None) -> int | Literal["auto", "off"]:
+    """``--rt-priority`` as LiveConfig takes it: auto (not given), off, or a number."""
+    if flag is None or flag == "auto":
+        return "auto"
+    if flag == "off":
+        return "off"
+    if not flag.isdigit():
+        raise UserError(f"--rt-priority must be auto, off or 1-99, got {flag!r}")
+    return int(flag)
 
 
 def with_clock_tag(spec: Any, clock: str) -> Any:

@@ -66,6 +66,7 @@ from rtrl.realtime.live_config import (
 )
 from rtrl.realtime.live_lifecycle import LiveLifecycle, stop_signals
 from rtrl.realtime.loop import LoopConfig
+from rtrl.realtime.priority import resolve
 from rtrl.realtime.process_learner import make_learner
 from rtrl.realtime.session import WarmupPolicy, build_loop, next_folder
 from rtrl.realtime.snapshots import snapshot_policy
@@ -159,6 +160,12 @@ class LiveTrainer(LiveLifecycle):
                 "full speed or --max-updates-per-step R"
             )
         self.spec, self.live, self.run_dir, self.config = spec, live, run_dir, spec.train
+        try:  # before anything is built: a priority that this user may not take
+            priority, self.priority_note = resolve(
+                live.rt_priority if live.clock == "wall" else "off"
+            )
+        except ValueError as error:
+            raise SpecError(str(error)) from None
         seed = self.config.seed
         world_config = dataclasses.replace(spec.env, real_time=False, previous_action=False)
         self.world_env = make_env(world_config)
@@ -194,9 +201,7 @@ class LiveTrainer(LiveLifecycle):
             derive_seed(seed, "warmup"),
         )
         form = observation_form(spec.env, self.world_env.observation_space)  # dict for images
-        loop_config = LoopConfig(
-            dt=live.dt, late=live.late, safe_action=self.safe_action, observation=form
-        )
+        loop_config = LoopConfig(live.dt, live.late, self.safe_action, None, form, priority)
         try:
             self.loop = build_loop(
                 self.world_env,
@@ -338,8 +343,9 @@ class LiveTrainer(LiveLifecycle):
         self.progress = Progress(self.config.steps, self.config.progress, start=state.step)
         if state.step:
             self.progress.message(f"resuming from step {state.step} (a new episode; not bit-exact)")
-        if self.learner_note:
-            self.progress.message(f"note: {self.learner_note}")
+        for note in (self.learner_note, self.priority_note):
+            if note:
+                self.progress.message(f"note: {note}")
         if self.legacy_buffer:
             self.progress.message(
                 "note: this run's replay buffer predates the ticks column: its off-tick steps "

@@ -70,6 +70,10 @@ class LiveConfig:
     """Where the wall clock's learner runs: process (the default: beside the loop, not
     sharing its interpreter) or thread. The virtual clock's updates run in the loop's
     thread. Not part of the run's identity: a resume may change it."""
+    rt_priority: int | Literal["auto", "off"] = "auto"
+    """Wall clock: the loop's thread under ``SCHED_FIFO`` at this priority while an episode
+    runs (:mod:`rtrl.realtime.priority`); ``auto``: 10 where allowed, else the normal
+    priority with a note. Not part of the run's identity."""
 
     def __post_init__(self) -> None:
         """One ``ValueError`` per bad field, naming the flag."""
@@ -94,6 +98,13 @@ class LiveConfig:
                 "--learner process needs --clock wall: on the virtual clock the updates run "
                 "in the loop's thread, after each step (deterministic)"
             )
+        priority = self.rt_priority
+        if priority not in ("auto", "off") and not (
+            isinstance(priority, int) and not isinstance(priority, bool) and 1 <= priority <= 99
+        ):
+            raise ValueError(f"--rt-priority must be auto, off or 1-99, got {priority!r}")
+        if isinstance(priority, int) and self.clock == "virtual":
+            raise ValueError("--rt-priority P needs --clock wall: virtual time never waits")
         cap = self.max_updates_per_step
         if cap is not None:
             if self.clock == "virtual":

@@ -157,8 +157,8 @@ class LiveLifecycle:
                 "without --clock): choose another --out for training against a clock"
             )
         if not self.config.force:
-            identity = [  # where the learner runs changes nothing the run learns
-                {k: v for k, v in c.to_dict().items() if k != "learner"}
+            identity = [  # where the learner runs, at which priority: nothing it learns
+                {k: v for k, v in c.to_dict().items() if k not in ("learner", "rt_priority")}
                 for c in (stored_live, self.live)
             ]
             clock = {"realtime": (identity[0], identity[1])}

@@ -48,6 +48,7 @@ from gymnasium import spaces
 
 from rtrl.realtime.actor import Decision, ThreadActor, VirtualActor
 from rtrl.realtime.clock import Clock
+from rtrl.realtime.priority import fifo, fifo_problem
 from rtrl.realtime.world import World
 from rtrl.wrappers.spaces import (
     check_action_space,
@@ -116,6 +117,9 @@ class LoopConfig:
     """Applied during the first step (default: the action space's centre, as RTMDP)."""
     observation: Literal["flat", "dict"] = "flat"
     """The form of ``x = (s, a)``, as ``RealTimeMDP(observation=...)``."""
+    rt_priority: int | None = None
+    """Wall clock: the loop's thread runs each episode under Linux's ``SCHED_FIFO`` at this
+    priority (:mod:`rtrl.realtime.priority`; None: the normal policy)."""
 
     def check(self, world: World) -> None:
         """Raise ValueError naming the first bad field for this world."""
@@ -132,6 +136,9 @@ class LoopConfig:
             raise ValueError("late='safe' needs a safe_action")
         if self.observation not in ("flat", "dict"):
             raise ValueError(f"observation must be 'flat' or 'dict', got {self.observation!r}")
+        problem = fifo_problem(self.rt_priority)
+        if problem is not None:
+            raise ValueError(f"rt_priority: {problem}")
 
 
 class Augment:
@@ -189,7 +196,8 @@ class RealTimeLoop:
         """Yield the steps of one episode (the world's reset blocks first)."""
         self.ended = False
         try:
-            yield from self._episode(seed)
+            with fifo(None if self.clock.virtual else self.config.rt_priority):
+                yield from self._episode(seed)
         except BaseException:
             # not after the episode's last step: a stepped world would take one step more
             if self.safe_action is not None and not self.ended:
