@@ -330,7 +330,10 @@ def test_wall_clock_training_learns_in_a_thread_and_is_paced(tmp_path):
     assert result.status == "finished"
     assert 0 < result.updates <= math.ceil(0.5 * (150 - 50 + 1))
     run = Path(result.run_dir)
-    assert [int(r["step"]) for r in rows(run, "eval")] == [0, 100, 150]
+    evals = [int(r["step"]) for r in rows(run, "eval")]
+    # 100 when the first episode ends at step 100; on a busy machine the moving world's
+    # time limit (in ticks) can end it a few loop steps earlier, before the evaluation is due
+    assert evals in ([0, 100, 150], [0, 150])
     assert result.timing["steps"] == 150
     assert load_run_agent(run).step == 150  # rtrl eval / run / export read the folder
     longer = train_live(spec(tmp_path, steps=250, start_training=50, eval_every=100), config)

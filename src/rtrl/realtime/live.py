@@ -64,7 +64,7 @@ from rtrl.realtime.live_config import (
     LiveStopped,
     read_live_config,
 )
-from rtrl.realtime.live_lifecycle import LiveLifecycle, stop_signals
+from rtrl.realtime.live_lifecycle import LiveLifecycle
 from rtrl.realtime.loop import LoopConfig
 from rtrl.realtime.priority import resolve
 from rtrl.realtime.process_learner import make_learner
@@ -77,6 +77,7 @@ from rtrl.training.checkpoint import (
 )
 from rtrl.training.config import check_device
 from rtrl.training.evaluation import EpisodeStats
+from rtrl.training.lifecycle import TwoStageStop, open_run
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir
@@ -218,7 +219,7 @@ class LiveTrainer(LiveLifecycle):
             raise SpecError(f"{spec.env.id}: {error}") from None
         self.last_eval: dict[str, Any] | None = None
         self.legacy_buffer = False
-        self._stop_signal: int | None = None
+        self._stop = TwoStageStop(run_dir, lambda: self.state.step, self._stopping, LiveStopped)
         self.progress = Progress(1, False)  # the run's own from run() on
         self._window = EpisodeStats([], [])
         self._window_mark = (time.perf_counter(), 0, 0, 0, 0)  # time, step, updates, late, off
@@ -279,17 +280,13 @@ class LiveTrainer(LiveLifecycle):
         a failed set-up included."""
         try:
             self._check_stored()
-            finished = self.run_dir.finished_steps()
-            if finished is not None and finished >= self.config.steps:
+            config = self.config
+            finished = open_run(self.run_dir, config.steps, config.force, LiveDiverged)
+            if finished is not None:
                 root = str(self.run_dir.root)
                 return LiveResult(root, finished, "already finished", None, None, None)
-            self.run_dir.finished.unlink(missing_ok=True)
-            diverged = self.run_dir.diverged_message()  # an outcome, not a run to retry
-            if diverged and not self.config.force:
-                raise LiveDiverged(diverged)
-            self.run_dir.diverged.unlink(missing_ok=True)
             self._restore()
-            with stop_signals(self._on_signal):
+            with self._stop.installed():
                 return self._act_and_finish()
         finally:
             self.logger.close()
@@ -378,12 +375,12 @@ class LiveTrainer(LiveLifecycle):
                         on_step=self._on_step,
                         on_episode=self._on_episode,
                         first_episode=state.episode,
-                        should_stop=lambda: self._stop_signal is not None,
+                        should_stop=lambda: self._stop.requested,
                     )
         except LiveStopped:
             raise  # a second signal: at once, no checkpoint
         except KeyboardInterrupt:  # raised by the world or the policy: a first stop
-            self._stop_signal = self._stop_signal or signal.SIGINT
+            self._stop.signum = self._stop.signum or signal.SIGINT
         except NonFiniteStep as error:  # not stored: the state before it is good
             return LiveDiverged(f"{error} at step {state.step + 1}"), True
         except Exception as error:  # the world, the policy or the learner

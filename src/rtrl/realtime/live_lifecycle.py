@@ -12,11 +12,9 @@ from __future__ import annotations
 
 import contextlib
 import json
-import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from rtrl.durable import write_json_atomic
@@ -37,10 +35,10 @@ from rtrl.training.checkpoint import (
 )
 from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.lifecycle import (
+    TwoStageStop,
     check_stored_config,
     checkpoint_to_restore,
     resume_point,
-    stopped_now_message,
 )
 from rtrl.training.plot import plot_run
 from rtrl.training.run_dir import RunDirError
@@ -75,15 +73,11 @@ class LiveLifecycle:
     _late: int
     _off_ticks: int
     _base_updates: int
-    _stop_signal: int | None
+    _stop: TwoStageStop
 
-    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        """The two-stage stop of both trainers: the first Ctrl-C or SIGTERM stops after the
-        current step with a checkpoint; a second one stops at once, without one."""
-        if self._stop_signal is not None:
-            raise LiveStopped(stopped_now_message(self.run_dir, self.state.step))
-        self._stop_signal = signum
-        again = "Ctrl-C again" if signum == signal.SIGINT else "a second signal"
+    def _stopping(self, again: str) -> None:
+        """The first stop signal's acknowledgement (:class:`TwoStageStop`: the acting ends
+        after the current step with a checkpoint; a second signal stops at once)."""
         self.progress.message(f"stopping after this step; {again} to stop now")
 
     def _stop_acting(
@@ -117,7 +111,7 @@ class LiveLifecycle:
         (never of a diverged state or a stuck learner's), then the finish marker, or the
         error saying why the run stopped and where it resumes."""
         config, state = self.config, self.state
-        interrupted = self._stop_signal is not None and state.step < config.steps
+        interrupted = self._stop.requested and state.step < config.steps
         state.episode += 1  # the episode cut by the end, a stop or a failure is not resumed
         if failure is None and not interrupted and state.last_eval != state.step:
             self._evaluate()  # at steps (a resumed finished run was evaluated already)
@@ -327,19 +321,3 @@ def _holds_ticks(manifest: Path) -> bool:
         return any(column[0] == "extra.ticks" for column in columns)
     except (OSError, ValueError, KeyError, TypeError, IndexError):
         return True
-
-
-@contextlib.contextmanager
-def stop_signals(handler: Callable[[int, FrameType | None], None]) -> Iterator[None]:
-    """``handler`` for SIGINT and SIGTERM in the main thread (elsewhere signals stay as
-    they are), the previous handlers back afterwards."""
-    try:
-        previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)

@@ -1,12 +1,16 @@
 """The run-folder steps both trainers share (the turn-based ``Trainer`` and the live one):
-the stored-config check, the outcome markers before a run, the checkpoint to restore, and
-the message of a stop that keeps no checkpoint. One copy of each, so that they cannot drift.
+the stored-config check, the outcome markers before a run (:func:`open_run`), the
+checkpoint to restore, the two-stage stop (:class:`TwoStageStop`) and the message of a
+stop that keeps no checkpoint. One copy of each, so that they cannot drift.
 """
 
 from __future__ import annotations
 
 import contextlib
+import signal
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from rtrl.training.checkpoint import checkpoint_step, latest_checkpoint, load_state
@@ -70,3 +74,65 @@ def resume_point(run_dir: RunDir) -> str:
 def stopped_now_message(run_dir: RunDir, step: int) -> str:
     """What a second stop signal says: the step reached and where the run resumes."""
     return f"stopped at step {step} without a checkpoint; {resume_point(run_dir)}"
+
+
+def open_run(run_dir: RunDir, steps: int, force: bool, diverged: type[Exception]) -> int | None:
+    """The outcome markers before a run: the steps of a run already finished at ``steps``
+    or more (nothing is touched then), else None once ``finished.json`` is gone. A diverged
+    run raises ``diverged(its message)`` (an outcome, not a run to retry) unless ``force``,
+    which removes the marker."""
+    finished = run_dir.finished_steps()
+    if finished is not None and finished >= steps:
+        return finished
+    run_dir.finished.unlink(missing_ok=True)
+    message = run_dir.diverged_message()
+    if message and not force:
+        raise diverged(message)
+    run_dir.diverged.unlink(missing_ok=True)
+    return None
+
+
+class TwoStageStop:
+    """The two-stage stop of both trainers, as a SIGINT/SIGTERM handler.
+
+    The first signal is recorded (:attr:`signum`) and acknowledged with ``notify("Ctrl-C
+    again")`` (or ``"a second signal"``): the trainer ends after the current step and
+    checkpoints. A second one raises ``error`` at once, saying where the run resumes
+    (:func:`stopped_now_message` at ``step()``).
+    """
+
+    def __init__(
+        self,
+        run_dir: RunDir,
+        step: Callable[[], int],
+        notify: Callable[[str], None],
+        error: type[KeyboardInterrupt],
+    ) -> None:
+        self.run_dir, self.step, self.notify, self.error = run_dir, step, notify, error
+        self.signum: int | None = None
+
+    @property
+    def requested(self) -> bool:
+        """A first signal came."""
+        return self.signum is not None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is not None:
+            raise self.error(stopped_now_message(self.run_dir, self.step()))
+        self.signum = signum
+        self.notify("Ctrl-C again" if signum == signal.SIGINT else "a second signal")
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        """This handler for SIGINT and SIGTERM in the main thread (elsewhere signals stay
+        as they are), the previous handlers back afterwards."""
+        try:
+            previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+        except ValueError:  # not the main thread
+            yield
+            return
+        try:
+            yield
+        finally:
+            for sig, old in previous.items():
+                signal.signal(sig, old)

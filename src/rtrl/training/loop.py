@@ -26,10 +26,8 @@ result, see :mod:`.threads`).
 
 from __future__ import annotations
 
-import signal
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -54,9 +52,10 @@ from rtrl.training.episode import ReplayWarning
 from rtrl.training.evaluation import EpisodeStats, evaluate
 from rtrl.training.finite import data_problem
 from rtrl.training.lifecycle import (
+    TwoStageStop,
     check_stored_config,
     checkpoint_to_restore,
-    stopped_now_message,
+    open_run,
 )
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.outcomes import RunResult, StoppedNow, TrainingDiverged
@@ -132,7 +131,7 @@ class Trainer:
         self.logger = MetricsLogger(run_dir.metrics, run_dir.tensorboard, agent_class.metric_keys)
         self.state = LoopState()
         self.last_eval: dict[str, Any] | None = None
-        self._stop_signal: int | None = None
+        self._stop = TwoStageStop(run_dir, lambda: self.state.step, self._stopping, StoppedNow)
         self._window_clock = (time.perf_counter(), 0)
 
     def _check_stored_config(self) -> None:
@@ -141,30 +140,24 @@ class Trainer:
 
     def run(self) -> RunResult:
         self._check_stored_config()
-        finished = self.run_dir.finished_steps()
-        if finished is not None and finished >= self.config.steps:
+        config = self.config
+        finished = open_run(self.run_dir, config.steps, config.force, TrainingDiverged)
+        if finished is not None:
             return RunResult(str(self.run_dir.root), finished, "already finished", None)
-        self.run_dir.finished.unlink(missing_ok=True)
-        diverged = self.run_dir.diverged_message()  # an outcome, not a run to retry
-        if diverged and not self.config.force:
-            raise TrainingDiverged(diverged)
-        self.run_dir.diverged.unlink(missing_ok=True)
         self._restore()
         self.run_dir.write_config(self.spec.to_dict())
         progress = Progress(self.config.steps, self.config.progress, start=self.state.step)
         if self.state.step:
             progress.message(f"resuming from step {self.state.step}")
         self._progress = progress  # for the signal handler's acknowledgement
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            status = self._loop(progress)
+            with self._stop.installed():
+                status = self._loop(progress)
         except TrainingDiverged as error:
             good = error.good_step if error.good_step is not None else self.state.step
             self.run_dir.mark_diverged(good, str(error))
             raise
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
             progress.close()
             self.logger.close()
             self.env.close()
@@ -200,12 +193,9 @@ class Trainer:
             if not self.config.force:
                 raise RunDirError(dropped_buffer_message(self.run_dir.root, manifest)) from None
 
-    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        if self._stop_signal is not None:  # a second signal stops at once
-            raise StoppedNow(stopped_now_message(self.run_dir, self.state.step))
-        self._stop_signal = signum
+    def _stopping(self, again: str) -> None:
+        """The first stop signal's acknowledgement (a second one stops at once)."""
         when = "after this step" if self.state.replayable else "at the end of this episode"
-        again = "Ctrl-C again" if signum == signal.SIGINT else "a second signal"
         self._progress.message(f"stopping {when}; {again} to stop now")
 
     def _loop(self, progress: Progress) -> str:
@@ -228,7 +218,7 @@ class Trainer:
             self._step(progress)
             if self._checkpoint_due():
                 self._checkpoint()
-                if self._stop_signal is not None and state.step < config.steps:
+                if self._stop.requested and state.step < config.steps:
                     return "interrupted"
         return "finished"
 
@@ -269,7 +259,7 @@ class Trainer:
             return True
         every = config.checkpoint_every
         periodic = state.step // every > state.last_checkpoint // every
-        if not (periodic or self._stop_signal is not None):
+        if not (periodic or self._stop.requested):
             return False
         return state.current.length == 0 or self._replay_holds()
 
