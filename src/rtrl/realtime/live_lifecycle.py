@@ -33,14 +33,14 @@ from rtrl.training.checkpoint import (
     CheckpointError,
     save_checkpoint,
 )
-from rtrl.training.evaluation import EpisodeStats, evaluate
+from rtrl.training.evaluation import EpisodeStats
 from rtrl.training.lifecycle import (
     TwoStageStop,
     check_stored_config,
     checkpoint_to_restore,
+    evaluate_and_log,
     resume_point,
 )
-from rtrl.training.plot import plot_run
 from rtrl.training.run_dir import RunDirError
 
 
@@ -269,19 +269,14 @@ class LiveLifecycle:
     def _evaluate(self) -> None:
         state, config = self.state, self.config
         self._due["eval"] = False
-        snapshot = self.board.latest.policy
-        stats = evaluate(
-            snapshot, self.eval_env, config.eval_episodes, config.seed, state.evaluation,
-            steps=config.eval_steps,
+        clock = f"{self.live.clock} clock"
+        title = f"{self.spec.agent} on {self.spec.env.id}, {clock} (seed {config.seed})"
+        self.last_eval = evaluate_and_log(
+            self.board.latest.policy, self.eval_env, config, state.evaluation, state.step,
+            self.logger, self.progress, self.run_dir, title,
         )  # fmt: skip
         state.evaluation += 1
         state.last_eval = state.step
-        self.last_eval = {"step": state.step, **stats.summary()}
-        self.logger.log({"phase": "eval", **self.last_eval})
-        self.progress.last_eval = self.last_eval["return_mean"]
-        clock = f"{self.live.clock} clock"
-        title = f"{self.spec.agent} on {self.spec.env.id}, {clock} (seed {config.seed})"
-        plot_run(self.run_dir.metrics, self.run_dir.curve, title)
 
     def _check_losses(self) -> None:
         """Raise :class:`LiveDiverged` if a loss since the last train row was NaN or inf."""

@@ -1,7 +1,8 @@
 """The run-folder steps both trainers share (the turn-based ``Trainer`` and the live one):
 the stored-config check, the outcome markers before a run (:func:`open_run`), the
-checkpoint to restore, the two-stage stop (:class:`TwoStageStop`) and the message of a
-stop that keeps no checkpoint. One copy of each, so that they cannot drift.
+checkpoint to restore, an evaluation with its row and plot (:func:`evaluate_and_log`), the
+two-stage stop (:class:`TwoStageStop`) and the message of a stop that keeps no checkpoint.
+One copy of each, so that they cannot drift.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from typing import Any
 
 from rtrl.training.checkpoint import checkpoint_step, latest_checkpoint, load_state
 from rtrl.training.config import NON_ALGORITHMIC
+from rtrl.training.evaluation import evaluate
+from rtrl.training.plot import plot_run
 from rtrl.training.run_dir import RunDir, RunDirError, config_differences
 from rtrl.training.spec import RunSpec
 
@@ -136,3 +139,27 @@ class TwoStageStop:
         finally:
             for sig, old in previous.items():
                 signal.signal(sig, old)
+
+
+def evaluate_and_log(
+    actor: Any,
+    eval_env: Any,
+    config: Any,
+    evaluation: int,
+    step: int,
+    logger: Any,
+    progress: Any,
+    run_dir: RunDir,
+    title: str,
+) -> dict[str, Any]:
+    """One evaluation of both trainers: ``config.eval_episodes`` episodes of ``actor`` (an
+    agent or a snapshot policy) on ``eval_env`` seeded by ``evaluation``'s index, its row
+    in the metrics, the progress line's last return and ``curve.png``; returns the row."""
+    stats = evaluate(
+        actor, eval_env, config.eval_episodes, config.seed, evaluation, steps=config.eval_steps
+    )
+    row = {"step": step, **stats.summary()}
+    logger.log({"phase": "eval", **row})
+    progress.last_eval = row["return_mean"]
+    plot_run(run_dir.metrics, run_dir.curve, title)
+    return row

@@ -49,17 +49,17 @@ from rtrl.training.checkpoint import (
 )
 from rtrl.training.config import check_device
 from rtrl.training.episode import ReplayWarning
-from rtrl.training.evaluation import EpisodeStats, evaluate
+from rtrl.training.evaluation import EpisodeStats
 from rtrl.training.finite import data_problem
 from rtrl.training.lifecycle import (
     TwoStageStop,
     check_stored_config,
     checkpoint_to_restore,
+    evaluate_and_log,
     open_run,
 )
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.outcomes import RunResult, StoppedNow, TrainingDiverged
-from rtrl.training.plot import plot_run
 from rtrl.training.progress import Progress
 from rtrl.training.run_dir import RunDir, RunDirError, check_observation_form
 from rtrl.training.spec import AGENTS, RunSpec, SpecError, build_agent
@@ -324,20 +324,12 @@ class Trainer:
 
     def _evaluate(self, progress: Progress) -> None:
         state, config = self.state, self.config
-        stats = evaluate(
-            self.agent,
-            self.eval_env,
-            config.eval_episodes,
-            config.seed,
-            state.evaluation,
-            steps=config.eval_steps,
-        )
-        state.evaluation += 1
-        self.last_eval = {"step": state.step, **stats.summary()}
-        self.logger.log({"phase": "eval", **self.last_eval})
-        progress.last_eval = self.last_eval["return_mean"]
         title = f"{self.spec.agent} on {self.spec.env.id} (seed {config.seed})"
-        plot_run(self.run_dir.metrics, self.run_dir.curve, title)
+        self.last_eval = evaluate_and_log(
+            self.agent, self.eval_env, config, state.evaluation, state.step,
+            self.logger, progress, self.run_dir, title,
+        )  # fmt: skip
+        state.evaluation += 1
 
     def _checkpoint(self) -> None:
         self._check_losses()  # never save a diverged state as "good"
