@@ -202,7 +202,9 @@ class LiveTrainer(LiveLifecycle):
             derive_seed(seed, "warmup"),
         )
         form = observation_form(spec.env, self.world_env.observation_space)  # dict for images
-        loop_config = LoopConfig(live.dt, live.late, self.safe_action, None, form, priority)
+        loop_config = LoopConfig(
+            live.dt, live.late, self.safe_action, observation=form, rt_priority=priority
+        )
         try:
             self.loop = build_loop(
                 self.world_env,

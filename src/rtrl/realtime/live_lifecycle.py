@@ -4,8 +4,8 @@
 (normalised as the turn-based loop's), restore (agent, buffer, logger), the train rows,
 evaluations and ``curve.png``, the loss check, the checkpoints, the two-stage stop, the
 stop of the learner and the world, the final path and the timing plot. What is due is
-computed from the restored counters, so an evaluation or checkpoint due before an interruption
-happens after the resume. :mod:`rtrl.realtime.live` builds the trainer and runs it.
+computed from the restored counters, so an evaluation or checkpoint due before an
+interruption happens after the resume. :mod:`rtrl.realtime.live` builds the trainer and runs it.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ class LiveLifecycle:
         try:
             self.learner.stop()
         except LearnerStuck as error:  # its agent may be mid-update: not to be saved
-            failure = stuck = error
+            stuck, failure = error, failure or error
         except Exception as error:  # a failed learner is the failure already, if any
             failure = failure or error
         loop.actor.close()
