@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from rtrl.agents import RTAC, SAC
-from rtrl.agents.common import one_tick, tick_weights
+from rtrl.agents.weights import one_tick, tick_weights
 from rtrl.buffers.batch import Batch
 from tests.agents.agent_testlib import (
     action_space,

@@ -84,39 +84,6 @@ def autocast(enabled: bool, device: torch.device) -> torch.autocast:
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
-def mse_sum(
-    predictions: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None
-) -> torch.Tensor:
-    """Sum over ensemble members of the MSE: ``(E, B)`` vs ``(B,)`` → 0-d; with ``weights``
-    ``(B,)`` of 0 and 1 (:func:`tick_weights`), the mean over the rows of weight 1."""
-    if weights is None:
-        return (predictions - target).square().mean(-1).sum()
-    return ((predictions - target).square() * weights).sum(-1).sum() / weights.sum().clamp(min=1)
-
-
-def weighted_mean(rows: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
-    """``rows.mean()``, or the mean over the rows of weight 1 (0-d; 0 if there are none)."""
-    if weights is None:
-        return rows.mean()
-    return (rows * weights).sum() / weights.sum().clamp(min=1)
-
-
-def tick_weights(batch: Any) -> torch.Tensor | None:
-    """``(B,)`` 1.0 for a transition that is exactly one tick of the world, 0.0 for one that
-    spans 0 or 2+ ticks (a self-moving world after an overrun: docs/realtime.md); None when
-    the batch has no ``ticks`` column (every row is one step). No loss weighs the others."""
-    ticks = batch.extras.get("ticks")
-    return None if ticks is None else (ticks.reshape(-1) == 1).to(batch.reward.dtype)
-
-
-def one_tick(y: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
-    """The targets Pop-Art's statistics see: those of the rows of weight 1 (all of them
-    without weights, or in the unlikely batch where no row has weight 1)."""
-    if weights is None or not bool((weights > 0).any()):
-        return y
-    return y[weights > 0]
-
-
 class OffPolicyAgent:
     """Base of SAC and RTAC: spaces, device, generator, acting and ``state_dict`` plumbing.
 

@@ -51,9 +51,10 @@ import gymnasium as gym
 import torch
 from torch import nn
 
-from rtrl.agents.common import OffPolicyAgent, autocast, flat, make_adam, mse_sum, seeded_init
+from rtrl.agents.common import OffPolicyAgent, autocast, flat, make_adam, seeded_init
 from rtrl.agents.rtac import RTAC, RTACConfig, optimise
 from rtrl.agents.rtac_networks import RTACNetworks, build_networks
+from rtrl.agents.weights import mse_sum
 from rtrl.buffers.batch import Observation
 from rtrl.buffers.replay import ReplayBuffer
 from rtrl.buffers.windows import Window, sample_windows

@@ -37,19 +37,10 @@ import gymnasium as gym
 import torch
 from torch import nn
 
-from rtrl.agents.common import (
-    OffPolicyAgent,
-    autocast,
-    flat,
-    make_adam,
-    mse_sum,
-    one_tick,
-    seeded_init,
-    tick_weights,
-    weighted_mean,
-)
+from rtrl.agents.common import OffPolicyAgent, autocast, flat, make_adam, seeded_init
 from rtrl.agents.config import AgentConfig
 from rtrl.agents.pixel_networks import PixelPolicy, PixelTwinQ
+from rtrl.agents.weights import mse_sum, one_tick, tick_weights, weighted_mean
 from rtrl.buffers.batch import Batch, Observation
 from rtrl.nn import (
     EnsembleMLP,
