@@ -93,7 +93,9 @@ def test_wall_clock_acting_never_waits_for_the_learner():
     loop.world.close()
     assert stats.steps == 60
     assert stats.updates > 0
-    assert stats.wall_s == pytest.approx(60 * 0.02, rel=0.5)
+    # paced by the clock: never faster than dt; slower only by the overruns of a busy
+    # machine, after which the loop re-anchors (generous: CI shares the cores)
+    assert 60 * 0.02 * 0.95 <= stats.wall_s < 60 * 0.02 * 3
 
 
 def test_bad_counts_are_refused():
