@@ -54,6 +54,12 @@ def test_resume_continues_with_the_stored_clock(live_run: Path) -> None:
     refused = run_rtrl("train", "--resume", str(live_run), "--steps", "500", "--dt", "0.02")
     assert refused.returncode == 2
     assert "drop --dt" in refused.stderr
+    placed = run_rtrl("train", "--resume", str(live_run), "--steps", "450", "--rt-priority", "off")
+    assert placed.returncode == 0, placed.stderr  # where and how it runs: not its identity
+    assert json.loads((live_run / "realtime.json").read_text())["rt_priority"] == "off"
+    virtual = run_rtrl("train", "--resume", str(live_run), "--steps", "500", "--rt-priority", "9")
+    assert virtual.returncode == 2
+    assert "--rt-priority P needs --clock wall" in virtual.stderr
 
 
 def test_a_live_folder_needs_its_clock_flags_and_a_turn_based_one_refuses_them(
@@ -67,6 +73,9 @@ def test_a_live_folder_needs_its_clock_flags_and_a_turn_based_one_refuses_them(
     result = train(*VIRTUAL, "--steps", "200", "--out", str(offline))
     assert result.returncode == 2
     assert "holds a turn-based run" in result.stderr
+    result = run_rtrl("train", "--resume", str(offline), "--steps", "200", "--learner", "thread")
+    assert result.returncode == 2
+    assert "--learner applies to training against a clock" in result.stderr
 
 
 @pytest.mark.parametrize(

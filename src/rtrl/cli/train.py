@@ -224,12 +224,7 @@ def live_config(args: argparse.Namespace, spec: Any) -> Any:
 
     given = [name for name in CLOCK_FLAGS if getattr(args, name, None) is not None]
     if args.resume is not None:
-        if given:
-            raise UserError(
-                f"--resume continues {str(args.resume)!r} with its own clock settings "
-                f"(realtime.json): drop --{given[0].replace('_', '-')}"
-            )
-        return read_live_config(args.resume)
+        return resumed_live_config(args, given)
     if not given:
         if read_live_config(spec.run_dir) is not None:
             raise UserError(
@@ -258,6 +253,41 @@ def live_config(args: argparse.Namespace, spec: Any) -> Any:
             learner=args.learner,
             rt_priority=_priority(args.rt_priority),
         )
+    except ValueError as error:
+        raise UserError(str(error)) from None
+
+
+#: Clock flags that say where and how a live run executes, not what it learns: a resume
+#: may change them.
+PLACEMENT_FLAGS = ("learner", "rt_priority")
+
+
+def resumed_live_config(args: argparse.Namespace, given: list[str]) -> Any:
+    """The clock settings of the run in ``--resume RUN_DIR``, with ``--learner`` and
+    ``--rt-priority`` applied over them; any other clock flag is refused."""
+    from rtrl.realtime.live import read_live_config
+
+    flag = next((f"--{n.replace('_', '-')}" for n in given if n not in PLACEMENT_FLAGS), None)
+    if flag is not None:
+        raise UserError(
+            f"--resume continues {str(args.resume)!r} with its own clock settings "
+            f"(realtime.json): drop {flag}"
+        )
+    stored = read_live_config(args.resume)
+    if stored is None or not given:
+        if given:
+            raise UserError(
+                f"--{given[0].replace('_', '-')} applies to training against a clock, and "
+                f"{str(args.resume)!r} holds a turn-based run"
+            )
+        return stored
+    changes: dict[str, Any] = {}
+    if args.learner is not None:
+        changes["learner"] = args.learner
+    if args.rt_priority is not None:
+        changes["rt_priority"] = _priority(args.rt_priority)
+    try:
+        return dataclasses.replace(stored, **changes)
     except ValueError as error:
         raise UserError(str(error)) from None
 
