@@ -174,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     if safe is not None and safe.shape != env.action_space.shape:
         raise UserError(f"--safe-action needs {env.action_space.shape} values, got {safe.size}")
     try:
-        priority, note = resolve(args.rt_priority if args.clock == "wall" else "off")
+        priority, note = resolve(args.rt_priority, wall=args.clock == "wall")
     except ValueError as error:
         raise UserError(str(error)) from None
     if note is not None:

@@ -293,14 +293,13 @@ def resumed_live_config(args: argparse.Namespace, given: list[str]) -> Any:
 
 
 def _priority(flag: str | None) -> int | Literal["auto", "off"]:
-    """``--rt-priority`` as LiveConfig takes it: auto (not given), off, or a number."""
-    if flag is None or flag == "auto":
-        return "auto"
-    if flag == "off":
-        return "off"
-    if not flag.isdigit():
-        raise UserError(f"--rt-priority must be auto, off or 1-99, got {flag!r}")
-    return int(flag)
+    """``--rt-priority`` as LiveConfig takes it (:func:`rtrl.realtime.priority.parse`)."""
+    from rtrl.realtime.priority import parse
+
+    try:
+        return parse(flag)
+    except ValueError as error:
+        raise UserError(str(error)) from None
 
 
 def with_clock_tag(spec: Any, clock: str) -> Any:

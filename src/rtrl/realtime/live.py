@@ -162,9 +162,7 @@ class LiveTrainer(LiveLifecycle):
             )
         self.spec, self.live, self.run_dir, self.config = spec, live, run_dir, spec.train
         try:  # before anything is built: a priority that this user may not take
-            priority, self.priority_note = resolve(
-                live.rt_priority if live.clock == "wall" else "off"
-            )
+            priority, self.priority_note = resolve(live.rt_priority, wall=live.clock == "wall")
         except ValueError as error:
             raise SpecError(str(error)) from None
         seed = self.config.seed

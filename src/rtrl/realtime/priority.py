@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
+from typing import Literal
 
 #: The priority ``auto`` picks: above every normal thread, below the 50 that drivers and
 #: robot middleware (ROS 2's control loops, IRQ threads) usually take.
@@ -67,25 +68,41 @@ def fifo(priority: int | None) -> Iterator[None]:
         os.sched_setscheduler(0, policy, param)
 
 
-def resolve(priority: int | str | None) -> tuple[int | None, str | None]:
+def parse(flag: int | str | None) -> int | Literal["auto", "off"]:
+    """``--rt-priority``'s value: ``"auto"`` (also when not given), ``"off"``, or a number.
+
+    Raises:
+        ValueError: another word.
+    """
+    if flag is None or flag == "auto":
+        return "auto"
+    if flag == "off":
+        return "off"
+    if isinstance(flag, int):
+        return flag
+    if not flag.isdigit():
+        raise ValueError(f"--rt-priority must be auto, off or 1-99, got {flag!r}")
+    return int(flag)
+
+
+def resolve(priority: int | str | None, wall: bool = True) -> tuple[int | None, str | None]:
     """``--rt-priority`` (``"auto"``, ``"off"``/None, or a number) as the priority to use
     and a note: ``auto`` is :data:`AUTO_PRIORITY` where allowed, else the normal policy with
-    a note saying why.
+    a note saying why. Off the wall clock (``wall`` False) nothing waits: None.
 
     Raises:
         ValueError: a number that cannot be used here, or another word.
     """
-    if priority in (None, "off"):
+    if priority is None or not wall:
+        return None, None
+    priority = parse(priority)
+    if priority == "off":
         return None, None
     if priority == "auto":
         problem = fifo_problem(AUTO_PRIORITY)
         if problem is None:
             return AUTO_PRIORITY, None
         return None, f"the loop runs at the normal priority: {problem}"
-    if isinstance(priority, str):
-        if not priority.isdigit():
-            raise ValueError(f"--rt-priority must be auto, off or 1-99, got {priority!r}")
-        priority = int(priority)
     problem = fifo_problem(priority)
     if problem is not None:
         raise ValueError(f"--rt-priority {priority}: {problem}")
