@@ -105,7 +105,7 @@ class LiveLifecycle:
         return failure, stuck, self.telemetry.close()
 
     def _finish(
-        self, start_step: int, failure: BaseException | None, keep: bool, stuck: object
+        self, start_step: int, failure: BaseException | None, keep: bool, stuck: LearnerStuck | None
     ) -> None:
         """The final path: the evaluation at ``steps`` (a finished run), the checkpoint
         (never of a diverged state or a stuck learner's), then the finish marker, or the
