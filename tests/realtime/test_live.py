@@ -331,9 +331,13 @@ def test_wall_clock_training_learns_in_a_thread_and_is_paced(tmp_path):
     assert 0 < result.updates <= math.ceil(0.5 * (150 - 50 + 1))
     run = Path(result.run_dir)
     evals = [int(r["step"]) for r in rows(run, "eval")]
-    # 100 when the first episode ends at step 100; on a busy machine the moving world's
-    # time limit (in ticks) can end it a few loop steps earlier, before the evaluation is due
-    assert evals in ([0, 100, 150], [0, 150])
+    # due at the first episode end from step 100 on: step 100 when the world kept pace. The
+    # moving world's time limit counts ticks, so on a busy machine skipped ticks end it a few
+    # loop steps earlier (before the evaluation is due) and zero-tick catch-up steps later
+    assert evals[0] == 0
+    assert evals[-1] == 150
+    assert len(evals) <= 3
+    assert all(100 <= step <= 115 for step in evals[1:-1]), evals
     assert result.timing["steps"] == 150
     assert load_run_agent(run).step == 150  # rtrl eval / run / export read the folder
     longer = train_live(spec(tmp_path, steps=250, start_training=50, eval_every=100), config)
