@@ -67,6 +67,26 @@ def test_wall_clock_run_of_a_turn_based_sac_warns(tmp_path: Path) -> None:
     assert "wall clock, dt 0.005 s" in result.stdout
 
 
+def test_staggered_workers_land_a_decision_on_every_step_a_slow_policy_misses(
+    run_dir: Path,
+) -> None:
+    # 175 ms at dt 50 ms: one actor never lands a decision from its own x_k in time
+    staggered = virtual(run_dir, "--compute-ms 175 --inference-workers auto --json")
+    assert staggered.returncode == 0, staggered.stderr
+    timing = json.loads(staggered.stdout)["timing"]
+    assert timing["ramp_steps"] == 3  # x_0's decision lands at the fourth boundary
+    assert timing["late_steps"] == 3
+    assert timing["inaction_share"] == 0.0
+    assert timing["action_age_steps"]["max"] == 4
+    folder = Path(json.loads(staggered.stdout)["folder"])
+    with (folder / "steps.csv").open() as handle:
+        ages = [int(row["action_age"]) for row in csv.DictReader(handle)]
+    assert ages == [0, 0, 0] + [4] * 197
+    assert (folder / "timing.png").exists()
+    text = virtual(run_dir, "--compute-ms 175 --inference-workers 1")
+    assert "action age      median 4 steps" in text.stdout  # one worker: aged, and inactive
+
+
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
@@ -76,6 +96,12 @@ def test_wall_clock_run_of_a_turn_based_sac_warns(tmp_path: Path) -> None:
         (["--dt", "0.05", "--late", "safe"], "--late safe needs --safe-action"),
         (["--dt", "0.05", "--compute-ms", "5"], "--compute-ms models compute time"),
         (["--dt", "0.05", "--episodes", "0"], "--episodes must be a positive integer"),
+        (["--dt", "0.05", "--inference-workers", "0"], "--inference-workers must be 1-64"),
+        (
+            ["--dt", "0.05", "--world", "stepped", "--late", "wait", "--inference-workers", "2"],
+            "--inference-workers apply the newest finished one",
+        ),
+        (["--dt", "0.05", "--clock", "virtual", "--rt-priority", "10"], "needs --clock wall"),
     ],
 )
 def test_bad_input_is_one_line(run_dir: Path, flags: list[str], message: str) -> None:

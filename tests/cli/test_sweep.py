@@ -76,6 +76,8 @@ def test_a_tiny_sweep_runs_and_the_same_command_skips_its_finished_runs(tmp_path
     assert "sweep: 2 finished, 0 diverged, 0 failed" in again.stdout
 
 
+# 20 s; failure reports are also tested by tests/experiments/test_backends.py
+@pytest.mark.slow
 def test_a_failing_run_is_reported_with_the_command_that_reruns_it(tmp_path: Path) -> None:
     definition = tmp_path / "mixed.toml"
     definition.write_text(SWEEP_TOML)
@@ -91,6 +93,8 @@ def test_a_failing_run_is_reported_with_the_command_that_reruns_it(tmp_path: Pat
     assert "Traceback" in (out / failed / "train.log").read_text()
 
 
+# 10 s; the refusals are tested without runs in tests/experiments/test_sweep.py
+@pytest.mark.slow
 def test_a_changed_definition_on_an_existing_folder_is_refused(tmp_path: Path) -> None:
     definition = tmp_path / "mixed.toml"
     definition.write_text(SWEEP_TOML.replace(f', "{FAILING}"', ""))

@@ -81,6 +81,8 @@ def test_a_local_sweep_trains_every_run_in_its_own_process(reference: Any) -> No
     assert sorted(started[:2]) == ["rtac/Pendulum-v1/s0", "sac/Pendulum-v1/s0"]
 
 
+# 12 s; skipping finished runs is also tested by tests/cli/test_sweep.py's tiny sweep
+@pytest.mark.slow
 def test_a_finished_sweep_run_again_skips_every_run(reference: Any) -> None:
     runs = reference[0][:2]
     outcomes = run_local(runs, workers=2, threads=1)

@@ -96,7 +96,9 @@ def test_a_schedulers_burst_checkpoints_and_a_later_second_signal_stops_at_once(
             pool.communicate()
     (_, status, step, error), (_, late_status, _, late_error) = json.loads(out.splitlines()[-1])
     assert (status, error) == ("interrupted", None), err
-    assert step == checkpoint_steps(pendulum)[-1] > 170  # it checkpointed where it stopped
+    # it checkpointed where it stopped: after the periodic one at 170, or at 170 itself when
+    # the burst arrived while that step was being checkpointed (a slow, loaded machine)
+    assert step == checkpoint_steps(pendulum)[-1] >= 170
     assert log_of(pendulum).count("stopping after this step") == 1
     assert late_status == "interrupted"
     assert late_error.startswith("stopped at step ")

@@ -18,7 +18,7 @@ import torch
 from rtrl.agents import RTAC, RTACConfig, SACConfig
 from rtrl.buffers import BufferStore, ReplayBuffer
 from rtrl.envs import EnvConfig, derive_seed, make_env
-from rtrl.realtime import live, live_lifecycle
+from rtrl.realtime import live, live_config, live_lifecycle
 from rtrl.realtime.live import LiveConfig, LiveDiverged, LiveFailed, LiveStopped, train_live
 from rtrl.training import TrainConfig
 from rtrl.training.checkpoint import latest_checkpoint, load_state
@@ -297,6 +297,8 @@ def test_a_non_finite_loss_writes_no_checkpoint(tmp_path, monkeypatch, checkpoin
         train_live(run, VIRTUAL)  # the same command again: refused, the marker names the step
 
 
+# 22 s; the process learner's pieces are tested in tests/realtime/test_process_learner.py
+@pytest.mark.slow
 def test_wall_clock_training_learns_in_a_process_checkpoints_its_agent_and_resumes(tmp_path):
     """The default learner: a process of its own (it starts in a few seconds: torch's
     import), the checkpoint holds its agent and version, a resume goes on from them."""
@@ -468,7 +470,7 @@ def test_a_live_folder_of_an_older_rtrl_resumes(tmp_path, monkeypatch):
     columns for the rest of the run (its chunks stay those of its checkpoints)."""
     old = {"chosen": ((), bool)}
     with monkeypatch.context() as patch:
-        patch.setattr(live, "LIVE_EXTRAS", old)
+        patch.setattr(live_config, "LIVE_EXTRAS", old)
         first = train_live(spec(tmp_path, steps=120), VIRTUAL)
     run = Path(first.run_dir)
     config = json.loads((run / "config.json").read_text())

@@ -30,6 +30,13 @@ batch column ``extras["chosen"]`` is 0 had its next action chosen by a late rule
 so on such rows step 1 keeps the stored ``x_{t+1}`` (the applied action) and drops the
 entropy term (no choice of π was applied), and step 5 leaves them out: the policy loss is
 the mean over the other rows. Without that column every row counts as chosen.
+
+**Aged decisions** (staggered workers, docs/realtime.md): a row whose next action π chose
+from an older observation ``x_j`` (columns ``age`` ≥ 2 and ``decision_obs`` = ``x_j``) is
+a late row for the value target, but step 5 keeps it with ``ã ~ π(·|x_j)``: the policy
+learns to choose, from what it saw at decision time, the action worth most where it lands,
+``α log π(ã|x_j) − γ v(s_{t+1}, ã)``. For ``age`` = 1 that is step 5 itself; rows of age 0
+(a late rule chose the action) stay out.
 """
 
 from __future__ import annotations
@@ -54,6 +61,16 @@ if TYPE_CHECKING:  # DCAC shares optimise (its module imports this one)
     from rtrl.agents.dcac import DCAC, DCACLoss
 
 _WRAP_HINT = "wrap the env as rtrl.wrappers.RealTimeMDP(env) (flat form, the default)"
+
+
+def decided_rows(batch: Batch) -> tuple[Observation, torch.Tensor] | None:
+    """With staggered workers' columns: the observations the next actions were decided
+    from ``(B, obs_dim)`` and ``(B,)`` 1.0 where π decided it (age ≥ 1), 0.0 where a late
+    rule did; None without those columns."""
+    decision_obs, age = batch.extras.get("decision_obs"), batch.extras.get("age")
+    if decision_obs is None or age is None:
+        return None
+    return decision_obs, (age.reshape(-1) > 0).to(batch.reward.dtype)
 
 
 def chosen_rows(batch: Batch) -> torch.Tensor | None:
@@ -223,7 +240,10 @@ class RTAC(OffPolicyAgent):
         """
         cfg = self.config
         features = self.model.features(batch.obs)
-        action, log_prob = self.model.policy(features).reparameterize(noise)  # ã ~ π(·|x_t)
+        decided = decided_rows(batch)  # staggered workers: the decision's own observation
+        chosen = chosen_rows(batch) if decided is None else decided[1]
+        policy_features = features if decided is None else self.model.features(decided[0])
+        action, log_prob = self.model.policy(policy_features).reparameterize(noise)  # ã ~ π
         ticks = tick_weights(batch)  # rows of 0 or 2+ ticks weigh nothing
         value = mse_sum(self.model.values(features), self.popart.normalize(y), ticks)  # (3), (4)
 
@@ -231,7 +251,7 @@ class RTAC(OffPolicyAgent):
         v_next = self.model.value_at(next_x, frozen=True).amin(0)  # (5), gradient to ã only
         bootstrap = cfg.gamma * (1.0 - batch.terminated)  # (B,)
         rows = cfg.entropy_scale * log_prob - bootstrap * self.popart.unnormalize(v_next)
-        chosen = chosen_rows(batch)  # late rows: their next action was not π's choice
+        # late rows (their next action was not π's choice) weigh nothing
         weights = ticks if chosen is None else chosen if ticks is None else chosen * ticks
         policy = self.popart.normalize(weighted_mean(rows, weights))
         total = cfg.beta * policy + (1.0 - cfg.beta) * value

@@ -109,6 +109,16 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         help="modelled compute time per action, --clock virtual [default: 0]",
     )
     group.add_argument(
+        "--inference-workers",
+        default=None,
+        metavar="N",
+        help="for a policy slower than a step: N staggered workers, each starting on the "
+        "newest observation, the newest finished action applied at each boundary (auto: "
+        "sized from the measured compute time, at most 8). Threads on the wall clock: they "
+        "compute in parallel only for a policy that waits (a GPU, a service, a sleep), not "
+        "a CPU-bound one under the GIL [default: none, one actor]",
+    )
+    group.add_argument(
         "--rt-priority",
         default=default("auto"),
         metavar="P",
@@ -134,6 +144,25 @@ def check(args: argparse.Namespace) -> None:
         raise UserError("--late wait needs --world stepped: a moving world does not wait")
     if args.late == "safe" and args.safe_action is None:
         raise UserError("--late safe needs --safe-action")
+    if args.inference_workers is not None and args.late == "wait":
+        raise UserError(
+            "--late wait waits for the decision from the step's own observation; "
+            "--inference-workers apply the newest finished one: use repeat or safe"
+        )
+    if args.clock == "virtual" and args.rt_priority not in ("auto", "off"):
+        raise UserError("--rt-priority P needs --clock wall: virtual time never waits")
+
+
+def workers(flag: str | None) -> Any:
+    """``--inference-workers`` parsed (None when not given)."""
+    from rtrl.realtime.staggered import parse_workers
+
+    if flag is None:
+        return None
+    try:
+        return parse_workers(flag)
+    except ValueError as error:
+        raise UserError(str(error)) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -179,12 +208,21 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(error)) from None
     if note is not None:
         print(f"note: {note}", file=sys.stderr)
+    pool = workers(args.inference_workers)
     config = LoopConfig(
-        dt=args.dt, late=args.late, safe_action=safe, observation=form, rt_priority=priority
+        dt=args.dt,
+        late=args.late,
+        safe_action=safe,
+        observation=form,
+        rt_priority=priority,
+        staggered=pool is not None,
     )
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
-    loop = build_loop(env, policy, config, args.clock, args.world, args.compute_ms / 1000)
+    compute_s = args.compute_ms / 1000
+    loop = build_loop(
+        env, policy, config, args.clock, args.world, compute_s, inference_workers=pool
+    )
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)
     plot_timing(folder)

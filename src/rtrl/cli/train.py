@@ -15,7 +15,7 @@ from rtrl.cli.errors import UserError
 from rtrl.cli.evaluate import episodes
 from rtrl.cli.options import add_config_flags, explicit_fields, with_flag_names
 from rtrl.cli.parser import RawDescriptionHelpFormatter
-from rtrl.cli.run import add_clock_flags
+from rtrl.cli.run import add_clock_flags, workers
 from rtrl.envs import EnvConfig
 from rtrl.experiments import PRESETS
 from rtrl.training import TrainConfig
@@ -214,6 +214,7 @@ CLOCK_FLAGS = (
     "max_updates_per_step",
     "learner",
     "rt_priority",
+    "inference_workers",
 )
 
 
@@ -252,6 +253,7 @@ def live_config(args: argparse.Namespace, spec: Any) -> Any:
             max_updates_per_step=args.max_updates_per_step,
             learner=args.learner,
             rt_priority=_priority(args.rt_priority),
+            inference_workers=workers(args.inference_workers),
         )
     except ValueError as error:
         raise UserError(str(error)) from None

@@ -65,7 +65,9 @@ def store(buffer: Any, step: Step) -> None:
     if problem is not None:
         raise NonFiniteStep(problem)
     columns = buffer.layout.extras
-    extras = {"chosen": step.chosen, "ticks": step.timing.ticks}
+    extras = {"chosen": step.chosen, "ticks": step.timing.ticks, "age": step.timing.action_age}
+    if "decision_obs" in columns:  # staggered workers: what the applied decision saw
+        extras["decision_obs"] = step.obs if step.decision_obs is None else step.decision_obs
     buffer.add(
         step.obs,
         step.action,

@@ -20,10 +20,11 @@ dropped, so no decision crosses an episode boundary.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from rtrl.realtime.clock import Clock
 
@@ -37,6 +38,10 @@ class Decision:
     started: float
     finished: float
     version: int = 0
+    offered: float = math.nan
+    """When the observation was offered (its read time): the action's age runs from it."""
+    obs: Any = None
+    """The observation it was computed from (kept by the staggered workers only)."""
 
     @property
     def compute_s(self) -> float:
@@ -44,8 +49,32 @@ class Decision:
         return self.finished - self.started
 
 
+class Actor(Protocol):
+    """What the loop needs of an actor: this module's two, or the staggered workers of
+    :mod:`rtrl.realtime.staggered`."""
+
+    completed: int
+
+    def reset(self) -> None: ...
+    def offer(self, obs: Any, index: int, at: float) -> None: ...
+    def collect(self, index: int, deadline: float) -> Decision | None: ...
+    def wait_for(self, index: int) -> Decision: ...
+    def close(self) -> None: ...
+
+
 def _no_version() -> int:
     return 0
+
+
+def decide(
+    policy: Callable[[Any], Any], version: Callable[[], int], clock: Clock, obs: Any
+) -> tuple[Any, float, float, int]:
+    """``policy(obs)`` on the wall clock: the action, its start and finish, and the version
+    read as it started (a thread actor's computation; the policy's exception propagates)."""
+    started = clock.now()
+    current = version()
+    action = policy(obs)
+    return action, started, clock.now(), current
 
 
 class VirtualActor:
@@ -75,15 +104,15 @@ class VirtualActor:
         """A new episode: forget the waiting observation and the decisions; a computation
         still running ends at its modelled time, and its result is dropped."""
         self._epoch += 1
-        self._waiting: tuple[Any, int, float] | None = None  # (obs, index, earliest start)
+        self._waiting: tuple[Any, int, float, float] | None = None  # + earliest start, offer
         self._decisions: dict[int, Decision] = {}
 
-    def _start(self, obs: Any, index: int, at: float) -> None:
+    def _start(self, obs: Any, index: int, at: float, offered: float) -> None:
         compute = float(self._compute())
         if not compute >= 0:
             raise ValueError(f"a modelled compute time must be >= 0 s, got {compute!r}")
         version = self.version()
-        self._running = Decision(self.policy(obs), index, at, at + compute, version)
+        self._running = Decision(self.policy(obs), index, at, at + compute, version, offered)
         self._running_epoch = self._epoch
 
     def _advance(self, until: float) -> None:
@@ -92,9 +121,9 @@ class VirtualActor:
             if self._running is None:
                 if self._waiting is None or self._waiting[2] > until:
                     return
-                obs, index, at = self._waiting
+                obs, index, at, offered = self._waiting
                 self._waiting = None
-                self._start(obs, index, at)
+                self._start(obs, index, at, offered)
             running = self._running
             assert running is not None
             if running.finished > until:
@@ -104,13 +133,13 @@ class VirtualActor:
                 self.completed += 1
             self._running = None
             if self._waiting is not None:  # back to back: the newest starts now
-                obs, index, at = self._waiting
-                self._waiting = (obs, index, max(at, running.finished))
+                obs, index, at, offered = self._waiting
+                self._waiting = (obs, index, max(at, running.finished), offered)
 
     def offer(self, obs: Any, index: int, at: float) -> None:
         """The observation of boundary ``index``, available from time ``at``."""
         self._advance(at)
-        self._waiting = (obs, index, at)
+        self._waiting = (obs, index, at, at)
         self._advance(at)
 
     def collect(self, index: int, deadline: float) -> Decision | None:
@@ -147,7 +176,7 @@ class ThreadActor:
         self.completed = 0
         self._cond = threading.Condition()
         self._epoch = 0
-        self._waiting: tuple[Any, int, int] | None = None  # (obs, index, epoch)
+        self._waiting: tuple[Any, int, int, float] | None = None  # (obs, index, epoch, at)
         self._decisions: dict[int, Decision] = {}
         self._error: BaseException | None = None
         self._closed = False
@@ -162,17 +191,16 @@ class ThreadActor:
                 if self._closed:
                     return
                 assert self._waiting is not None
-                (obs, index, epoch), self._waiting = self._waiting, None
-            started = self.clock.now()
+                (obs, index, epoch, offered), self._waiting = self._waiting, None
             try:
-                version = self.version()
-                action = self.policy(obs)
+                done = decide(self.policy, self.version, self.clock, obs)
             except BaseException as error:
                 with self._cond:
                     self._error = error
                     self._cond.notify_all()
                 return
-            decision = Decision(action, index, started, self.clock.now(), version)
+            action, started, finished, version = done
+            decision = Decision(action, index, started, finished, version, offered)
             with self._cond:
                 if epoch == self._epoch:  # else: from an episode that has ended
                     self._decisions = {index: decision}
@@ -193,7 +221,7 @@ class ThreadActor:
     def offer(self, obs: Any, index: int, at: float) -> None:
         with self._cond:
             self._check()
-            self._waiting = (obs, index, self._epoch)
+            self._waiting = (obs, index, self._epoch, at)
             self._cond.notify_all()
 
     def collect(self, index: int, deadline: float) -> Decision | None:

@@ -62,6 +62,7 @@ from rtrl.realtime.live_config import (
     LiveResult,
     LiveState,
     LiveStopped,
+    buffer_extras,
     read_live_config,
 )
 from rtrl.realtime.live_lifecycle import LiveLifecycle
@@ -201,7 +202,12 @@ class LiveTrainer(LiveLifecycle):
         )
         form = observation_form(spec.env, self.world_env.observation_space)  # dict for images
         loop_config = LoopConfig(
-            live.dt, live.late, self.safe_action, observation=form, rt_priority=priority
+            live.dt,
+            live.late,
+            self.safe_action,
+            observation=form,
+            rt_priority=priority,
+            staggered=live.inference_workers is not None,
         )
         try:
             self.loop = build_loop(
@@ -213,6 +219,7 @@ class LiveTrainer(LiveLifecycle):
                 live.compute_ms / 1000,
                 version=policy.version,
                 world=world,
+                inference_workers=live.inference_workers,
             )
         except ValueError as error:  # a world of other spaces
             self._close_envs()
@@ -238,7 +245,7 @@ class LiveTrainer(LiveLifecycle):
                 config.buffer_capacity,
                 device=config.device,
                 seed=derive_seed(seed, "buffer"),
-                extras=LIVE_EXTRAS,
+                extras=buffer_extras(self.live, self.eval_env.observation_space),
             )
 
         first = Snapshot(0, snapshot_policy(self.agent, derive_seed(seed, "snapshot", 0)))

@@ -16,8 +16,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from gymnasium import spaces
 
 from rtrl.realtime.loop import LateRule
+from rtrl.realtime.staggered import Workers, check_workers
 from rtrl.training.run_dir import RunDirError
 
 #: The clock settings of a run trained against a clock, beside config.json.
@@ -36,6 +38,10 @@ LIVE_EXTRAS: dict[str, tuple[tuple[int, ...], Any]] = {
     "chosen": ((), bool),
     "ticks": ((), np.int32),
 }
+#: With staggered workers: the applied decision's age in steps (1: from ``x_t`` itself; 0: a
+#: late rule chose the action), and for a flat observation the one the decision was
+#: computed from (``x_t`` itself for age 0 and 1), from which RTAC's policy loss learns.
+STAGGERED_EXTRAS: dict[str, tuple[tuple[int, ...], Any]] = {"age": ((), np.int16)}
 
 
 class LiveFailed(RuntimeError):
@@ -74,6 +80,10 @@ class LiveConfig:
     """Wall clock: the loop's thread under ``SCHED_FIFO`` at this priority while an episode
     runs (:mod:`rtrl.realtime.priority`); ``auto``: 10 where allowed, else the normal
     priority with a note. Not part of the run's identity."""
+    inference_workers: Workers | None = None
+    """Staggered workers for a policy slower than a step (:mod:`rtrl.realtime.staggered`):
+    ``N`` or ``"auto"``; None: one actor, whose decision from ``x_k`` lands at boundary
+    ``k + 1`` or not at all."""
 
     def __post_init__(self) -> None:
         """One ``ValueError`` per bad field, naming the flag."""
@@ -91,6 +101,18 @@ class LiveConfig:
             raise ValueError(f"--compute-ms must be >= 0, got {self.compute_ms}")
         if self.compute_ms and self.clock == "wall":
             raise ValueError("--compute-ms models compute time on --clock virtual only")
+        if self.inference_workers is not None:
+            try:
+                check_workers(self.inference_workers)
+            except ValueError:
+                raise ValueError(
+                    f"--inference-workers must be 1-64 or auto, got {self.inference_workers!r}"
+                ) from None
+            if self.late == "wait":
+                raise ValueError(
+                    "--late wait waits for the decision from the step's own observation; "
+                    "--inference-workers apply the newest finished one: use repeat or safe"
+                )
         if self.learner not in (None, "thread", "process"):
             raise ValueError(f"--learner must be thread or process, got {self.learner!r}")
         if self.learner == "process" and self.clock == "virtual":
@@ -139,6 +161,20 @@ class LiveConfig:
         if data.get("safe_action") is not None:
             data["safe_action"] = tuple(float(a) for a in data["safe_action"])
         return cls(**data)
+
+
+def buffer_extras(
+    live: LiveConfig, observation_space: Any
+) -> dict[str, tuple[tuple[int, ...], Any]]:
+    """The replay buffer's columns beyond a transition for a run of these clock settings
+    and observations (``decision_obs`` for a flat ``Box`` only: a dict of images would
+    double the buffer)."""
+    if live.inference_workers is None:
+        return LIVE_EXTRAS
+    extras = {**LIVE_EXTRAS, **STAGGERED_EXTRAS}
+    if isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1:
+        extras["decision_obs"] = (observation_space.shape, np.float32)
+    return extras
 
 
 def read_live_config(folder: Path) -> LiveConfig | None:

@@ -22,6 +22,10 @@ next action while the world moves (docs/realtime.md, "One step"):
    configured) right after the last read, so it rests while the consumer evaluates and
    checkpoints.
 
+With staggered workers (:mod:`rtrl.realtime.staggered`, a policy slower than a step) the
+decision collected in 1. is the newest finished one, computed from an observation
+``action_age`` steps old; a step with none is late (inaction).
+
 Each step yields a :class:`Step`: the transition ``(x_k, a_{k+1}, r_k, x_{k+1})`` with
 ``a_{k+1}`` the applied action, ``on_time`` (the actor's decision from ``x_k`` was ready by
 the boundary), ``chosen`` (``a_{k+1}`` is that decision: on time, or waited for; RTAC's
@@ -46,7 +50,7 @@ from typing import Any, Literal
 import numpy as np
 from gymnasium import spaces
 
-from rtrl.realtime.actor import Decision, ThreadActor, VirtualActor
+from rtrl.realtime.actor import Actor, Decision
 from rtrl.realtime.clock import Clock
 from rtrl.realtime.priority import fifo, fifo_problem
 from rtrl.realtime.world import World
@@ -81,6 +85,13 @@ class Timing:
     """Weight snapshot of the applied decision (-1 when a late rule chose the action)."""
     ticks: int
     """Env steps the reward sums (1 in a stepped world)."""
+    action_age: int = 1
+    """Steps from the observation the applied decision was computed from to this step's
+    boundary: 1 for the decision from ``x_k``, more for a staggered worker's older one (0
+    when a late rule chose the action)."""
+    action_age_s: float = math.nan
+    """Seconds from that observation's read to the world's receipt of the action (NaN
+    when a late rule chose it)."""
 
 
 @dataclass(frozen=True)
@@ -96,12 +107,18 @@ class Step:
     terminated: bool
     truncated: bool
     on_time: bool
-    """The actor's decision from ``obs`` was ready by the boundary."""
+    """A new decision of the actor was ready by the boundary: the one from ``obs``, or with
+    staggered workers the newest finished one (``timing.action_age`` steps old). False: the
+    step is late (inaction) and a late rule chose the action."""
     chosen: bool
     """``action`` is the actor's decision from ``obs`` (on time, or waited for): False
-    when a late rule (repeat, safe) chose it."""
+    when a late rule (repeat, safe) chose it, or a staggered worker's older decision."""
     timing: Timing
     info: dict[str, Any]
+    decision_obs: Any = None
+    """The observation the applied decision was computed from, when it is not ``obs``
+    (a staggered worker's older one, ``timing.action_age - 1`` steps before it); None
+    otherwise."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +137,9 @@ class LoopConfig:
     rt_priority: int | None = None
     """Wall clock: the loop's thread runs each episode under Linux's ``SCHED_FIFO`` at this
     priority (:mod:`rtrl.realtime.priority`; None: the normal policy)."""
+    staggered: bool = False
+    """The actor is a pool of staggered workers (:mod:`rtrl.realtime.staggered`): it
+    never waits, so ``late`` must be ``repeat`` or ``safe``."""
 
     def check(self, world: World) -> None:
         """Raise ValueError naming the first bad field for this world."""
@@ -134,6 +154,11 @@ class LoopConfig:
             )
         if self.late == "safe" and self.safe_action is None:
             raise ValueError("late='safe' needs a safe_action")
+        if self.late == "wait" and self.staggered:
+            raise ValueError(
+                "late='wait' waits for the decision from the step's own observation; "
+                "staggered workers apply the newest finished one: use repeat or safe"
+            )
         if self.observation not in ("flat", "dict"):
             raise ValueError(f"observation must be 'flat' or 'dict', got {self.observation!r}")
         problem = fifo_problem(self.rt_priority)
@@ -158,9 +183,7 @@ class Augment:
 class RealTimeLoop:
     """Runs episodes of ``world`` with ``actor`` against ``clock``."""
 
-    def __init__(
-        self, world: World, actor: VirtualActor | ThreadActor, clock: Clock, config: LoopConfig
-    ) -> None:
+    def __init__(self, world: World, actor: Actor, clock: Clock, config: LoopConfig) -> None:
         config.check(world)
         self.world, self.actor, self.clock, self.config = world, actor, clock, config
         self.action_space = check_action_space(world.action_space)
@@ -259,10 +282,12 @@ class RealTimeLoop:
                 lateness=lateness,
                 version=decision.version if decision is not None else -1,
                 ticks=reading.ticks,
+                action_age=0 if decision is None else index + 1 - decision.index,
+                action_age_s=math.nan if decision is None else received - decision.offered,
             )
             self.steps += 1
             flags = dict(terminated=reading.terminated, truncated=reading.truncated)
-            chosen = decision is not None
+            chosen = decision is not None and decision.index == index
             yield Step(
                 index,
                 x,
@@ -274,6 +299,7 @@ class RealTimeLoop:
                 chosen=chosen,
                 timing=timing,
                 info=reading.info,
+                decision_obs=None if decision is None or chosen else decision.obs,
             )
             if ended:
                 return

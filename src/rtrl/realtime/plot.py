@@ -2,8 +2,10 @@
 
 Four histograms on log-spaced bins (milliseconds): the world's period between two received
 actions, the absolute boundary error, the applied decisions' compute time and the
-observation's age, each with its median and p99 marked; and the snapshot version per step
-(when the run learned while acting). Late steps are counted in the title.
+observation's age, each with its median and p99 marked; with decisions older than a step
+(staggered workers) also the applied action's age in steps and the interval between new
+actions (its spread: the jitter); and the snapshot version per step (when the run learned
+while acting). Late steps are counted in the title.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +25,24 @@ PANELS = (
     ("compute_s", "compute time of applied decisions", True),
     ("obs_age", "observation age", False),
 )
+
+
+#: With staggered workers: the applied action's age and the interval between new actions.
+AGED_PANELS = (
+    ("action_age_s", "age of the applied action", False),
+    ("action_interval", "interval between new actions", False),
+)
+
+
+def _age_panel(ax: Any, ages: np.ndarray) -> None:
+    """The applied actions' ages in steps (late steps, age 0, left out)."""
+    landed = ages[np.isfinite(ages) & (ages > 0)].astype(int)
+    ax.set_title("action age (steps)", fontsize=9)
+    ax.set_xlabel("steps")
+    if len(landed):
+        values, counts = np.unique(landed, return_counts=True)
+        ax.bar(values, counts, color="C0")
+        ax.set_xticks(values)
 
 
 def read_steps(path: Path) -> dict[str, np.ndarray]:
@@ -51,8 +72,14 @@ def plot_timing(folder: Path, title: str | None = None) -> Path | None:
     import matplotlib.pyplot as plt
 
     learning = bool(np.nanmax(steps["version"]) > 0)
-    fig, axes = plt.subplots(1, 5 if learning else 4, figsize=(20 if learning else 16, 3.6))
-    for ax, (name, label, log) in zip(axes, PANELS, strict=False):
+    ages = steps.get("action_age", np.zeros(1))
+    aged = bool(np.nanmax(ages) > 1)
+    panels = PANELS + (AGED_PANELS if aged else ())
+    count = len(panels) + learning + aged
+    fig, axes = plt.subplots(1, count, figsize=(4 * count, 3.6))
+    if aged:
+        _age_panel(axes[len(panels)], ages)
+    for ax, (name, label, log) in zip(axes, panels, strict=False):
         values = np.abs(steps[name][np.isfinite(steps[name])]) * 1e3
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("ms")

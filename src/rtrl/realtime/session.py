@@ -17,10 +17,15 @@ import gymnasium as gym
 import numpy as np
 
 from rtrl.realtime.acting import act_and_learn
-from rtrl.realtime.actor import ThreadActor, VirtualActor
+from rtrl.realtime.actor import Actor, ThreadActor, VirtualActor
 from rtrl.realtime.clock import Clock, VirtualClock, WallClock
 from rtrl.realtime.learner import SnapshotBoard, SnapshotPolicy
 from rtrl.realtime.loop import LoopConfig, RealTimeLoop
+from rtrl.realtime.staggered import (
+    StaggeredThreadActor,
+    StaggeredVirtualActor,
+    Workers,
+)
 from rtrl.realtime.telemetry import Telemetry
 from rtrl.realtime.world import SelfMovingWorld, SteppedWorld, World
 
@@ -46,6 +51,7 @@ def build_loop(
     compute_s: float | Callable[[], float] = 0.0,
     version: Callable[[], int] | None = None,
     world: Callable[[Clock], World] | None = None,
+    inference_workers: Workers | None = None,
 ) -> RealTimeLoop:
     """The loop for ``env`` and ``policy``.
 
@@ -57,6 +63,8 @@ def build_loop(
             must be ``env``'s, which then only describes it); ``world_name`` is ignored.
         world_name: ``moving`` (the env ticks every ``config.dt`` on its own) or
             ``stepped``; default: ``moving`` on the wall clock, ``stepped`` on the virtual one.
+        inference_workers: ``N`` or ``"auto"`` staggered workers (threads on the wall clock,
+            modelled on the virtual one; ``config.staggered`` must say so); None: one actor.
     """
     clock: Clock = WallClock() if clock_name == "wall" else VirtualClock()
     world_name = world_name or ("moving" if clock_name == "wall" else "stepped")
@@ -77,8 +85,15 @@ def build_loop(
         made = SteppedWorld(env, clock)
     config.check(made)
     version = version or (lambda: 0)
-    actor: ThreadActor | VirtualActor
-    if clock_name == "wall":
+    if config.staggered != (inference_workers is not None):
+        made.close()
+        raise ValueError("config.staggered must say whether inference_workers are given")
+    actor: Actor
+    if inference_workers is not None and clock_name == "wall":
+        actor = StaggeredThreadActor(policy, clock, config.dt, inference_workers, version)
+    elif inference_workers is not None:
+        actor = StaggeredVirtualActor(policy, compute_s, config.dt, inference_workers, version)
+    elif clock_name == "wall":
         actor = ThreadActor(policy, clock, version)
     else:
         actor = VirtualActor(policy, compute_s, version)

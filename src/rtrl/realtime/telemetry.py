@@ -4,7 +4,8 @@
 
 - appends one row to ``FOLDER/steps.csv`` (written in blocks of ``flush_every`` rows, so
   memory stays bounded however long the loop runs): ``index, boundary, period,
-  boundary_error, obs_age, compute_s, lateness, on_time, version, ticks, reward``;
+  boundary_error, obs_age, compute_s, lateness, action_age_s, action_interval, on_time,
+  version, ticks, reward, action_age``;
 - keeps, per quantity, a :class:`Quantiles` sketch (log-spaced histogram: median and p99
   to within 1.2 %, exact count, mean and max) in constant memory;
 - writes ``FOLDER/summary.json`` on :meth:`Telemetry.close` (and :meth:`summary` gives
@@ -12,7 +13,13 @@
 
 ``period`` is the time between the world's receipts of two consecutive actions (what the
 world sees); ``boundary_error`` (the receipt time minus the scheduled boundary) is taken as
-its absolute value for the summary.
+its absolute value for the summary. For policies slower than a step (staggered workers,
+docs/realtime.md) three more: ``action_age`` (steps from the observation of the applied
+decision to its boundary; 0 on a late step) and ``action_age_s`` (seconds, its read to
+the world's receipt), and ``action_interval``, the time between the receipts of two new
+decisions (its spread is the jitter of the actions the world gets). A late step is
+*inaction*; ``inaction_share`` counts the late steps after each episode's first decision
+landed (the ones before wait for the pipeline to fill, ``ramp_steps``).
 """
 
 from __future__ import annotations
@@ -27,8 +34,25 @@ import numpy as np
 
 from rtrl.realtime.loop import Step
 
-QUANTITIES = ("period", "boundary_error", "obs_age", "compute_s", "lateness")
-COLUMNS = ("index", "boundary", *QUANTITIES, "on_time", "version", "ticks", "reward")
+QUANTITIES = (
+    "period",
+    "boundary_error",
+    "obs_age",
+    "compute_s",
+    "lateness",
+    "action_age_s",
+    "action_interval",
+)
+COLUMNS = (
+    "index",
+    "boundary",
+    *QUANTITIES,
+    "on_time",
+    "version",
+    "ticks",
+    "reward",
+    "action_age",
+)
 
 
 class Quantiles:
@@ -84,9 +108,12 @@ class Telemetry:
     def __init__(self, folder: Path | None, flush_every: int = 1000) -> None:
         self.folder, self.flush_every = folder, flush_every
         self.quantiles = {name: Quantiles() for name in QUANTITIES}
-        self.steps = self.late = self.ticks = 0
+        self.steps = self.late = self.ticks = self.ramp = 0
+        self.ages = Quantiles()
         self._rows: list[list[Any]] = []
         self._previous: float | None = None
+        self._previous_new: float | None = None  # receipt of the last new decision
+        self._landed = False  # this episode's first decision has landed
         if folder is not None:
             folder.mkdir(parents=True, exist_ok=True)
             with (folder / "steps.csv").open("w", newline="") as handle:
@@ -98,12 +125,21 @@ class Telemetry:
         received = t.boundary + t.boundary_error  # when the world got the action
         period = math.nan if self._previous is None else received - self._previous
         self._previous = received
+        interval = math.nan
+        if step.on_time:
+            if self._previous_new is not None:
+                interval = received - self._previous_new
+            self._previous_new, self._landed = received, True
+            self.ages.add(t.action_age)
+        self.ramp += not self._landed
         values = {
             "period": period,
             "boundary_error": t.boundary_error,
             "obs_age": t.obs_age,
             "compute_s": t.compute_s,
             "lateness": t.lateness,
+            "action_age_s": t.action_age_s,
+            "action_interval": interval,
         }
         for name, value in values.items():
             self.quantiles[name].add(value)
@@ -118,6 +154,7 @@ class Telemetry:
                 t.version,
                 t.ticks,
                 step.reward,
+                t.action_age,
             ]
             self._rows.append(row)
             if len(self._rows) >= self.flush_every:
@@ -126,7 +163,8 @@ class Telemetry:
 
     def end_episode(self) -> None:
         """The next step's period starts afresh (a reset is not a step)."""
-        self._previous = None
+        self._previous = self._previous_new = None
+        self._landed = False
 
     def flush(self) -> None:
         """Append the rows held so far to steps.csv."""
@@ -138,11 +176,15 @@ class Telemetry:
 
     def summary(self) -> dict[str, Any]:
         """Steps, late steps and per quantity median, p99, max, mean and count."""
+        after = self.steps - self.ramp
         return {
             "steps": self.steps,
             "late_steps": self.late,
             "late_share": self.late / self.steps if self.steps else math.nan,
+            "ramp_steps": self.ramp,
+            "inaction_share": (self.late - self.ramp) / after if after else math.nan,
             "ticks": self.ticks,
+            "action_age_steps": self.ages.summary(),
             **{name: q.summary() for name, q in self.quantiles.items()},
         }
 
@@ -162,6 +204,13 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"steps {summary['steps']}, late {summary['late_steps']} "
         f"({100 * summary['late_share']:.2f} %), world ticks {summary['ticks']}"
     ]
+    ages = summary.get("action_age_steps", {})
+    if ages.get("n") and ages["max"] > 1:  # decisions older than one step: staggered, or slow
+        lines.append(
+            f"  action age      median {ages['median']:.0f} steps, max {ages['max']:.0f}; "
+            f"inaction {100 * summary['inaction_share']:.2f} % of the steps after the first "
+            f"action of each episode ({summary['ramp_steps']} steps before it)"
+        )
     for name in QUANTITIES:
         s = summary[name]
         if s["n"]:
