@@ -17,7 +17,8 @@ paper's RTAC, 2 x 256) runs ``--steps`` steps in each case, in interleaved round
   ``n`` updates; ``pin`` puts the child on the last core and the acting process on the
   others (``os.sched_setaffinity``); ``fifo<p>`` runs the loop's thread under
   ``SCHED_FIFO`` at priority ``p`` (``LoopConfig.rt_priority``: root, ``CAP_SYS_NICE`` or
-  ``ulimit -r``). For example ``process-pin-fifo10``. ``alone-fifo10`` and
+  ``ulimit -r``); ``nice<n>`` runs the child at niceness ``n``. For example
+  ``process-pin-fifo10``. ``alone-fifo10`` and
   ``thread-5-fifo10`` work too.
 
 Per case: late steps, the median and p99 of |boundary error| and of the policy's compute
@@ -94,6 +95,8 @@ def run_case(case: str, steps: int, dt: float) -> dict[str, Any]:
         while learner.updates == 0:  # started and updating
             learner.check()
             time.sleep(0.05)
+        if "-nice" in case:  # the child at a lower priority than the acting process's threads
+            os.setpriority(os.PRIO_PROCESS, learner._process.pid, _option(case, "nice", 10))
         if "-pin" in case:  # the child on the last core, this process on the others
             cores = sorted(os.sched_getaffinity(0))
             os.sched_setaffinity(learner._process.pid, cores[-1:])

@@ -87,6 +87,18 @@ def test_staggered_workers_land_a_decision_on_every_step_a_slow_policy_misses(
     assert "action age      median 4 steps" in text.stdout  # one worker: aged, and inactive
 
 
+def test_worker_processes_run_the_checkpoint_s_policy_on_the_wall_clock(run_dir: Path) -> None:
+    result = run_rtrl(
+        "run", str(run_dir), "--dt", "0.01", "--inference-workers", "2",
+        "--inference-processes", "--rt-priority", "off", "--json",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    got = json.loads(result.stdout)
+    assert got["timing"]["steps"] == 200
+    assert got["timing"]["action_age_steps"]["n"] > 100  # decisions landed from the workers
+    assert got["returns"][0] < 0  # Pendulum's
+
+
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
@@ -102,6 +114,7 @@ def test_staggered_workers_land_a_decision_on_every_step_a_slow_policy_misses(
             "--inference-workers apply the newest finished one",
         ),
         (["--dt", "0.05", "--clock", "virtual", "--rt-priority", "10"], "needs --clock wall"),
+        (["--dt", "0.05", "--inference-processes"], "--inference-processes needs --inference-w"),
     ],
 )
 def test_bad_input_is_one_line(run_dir: Path, flags: list[str], message: str) -> None:

@@ -18,9 +18,9 @@ import torch
 from rtrl.agents import RTAC, RTACConfig, SACConfig
 from rtrl.buffers import BufferStore, ReplayBuffer
 from rtrl.envs import EnvConfig, derive_seed, make_env
-from rtrl.realtime import live, live_config, live_lifecycle
+from rtrl.realtime import live, live_config
 from rtrl.realtime.live import LiveConfig, LiveDiverged, LiveFailed, LiveStopped, train_live
-from rtrl.training import TrainConfig
+from rtrl.training import TrainConfig, lifecycle
 from rtrl.training.checkpoint import latest_checkpoint, load_state
 from rtrl.training.evaluate_run import load_run_agent
 from rtrl.training.run_dir import RunDirError
@@ -59,9 +59,9 @@ def weights(run: Path) -> list[torch.Tensor]:
 
 def test_virtual_run_updates_evaluates_and_checkpoints_at_episode_ends(tmp_path, monkeypatch):
     saved = []
-    original = live_lifecycle.save_checkpoint
+    original = lifecycle.save_checkpoint
     monkeypatch.setattr(
-        live_lifecycle,
+        lifecycle,
         "save_checkpoint",
         lambda f, step, *a: (saved.append(step), original(f, step, *a))[1],
     )

@@ -16,6 +16,7 @@ from rtrl.envs import EnvConfig, make_env
 from rtrl.realtime import SteppedWorld, live, live_lifecycle
 from rtrl.realtime.learner import Learner, LearnerStuck
 from rtrl.realtime.live import LiveFailed, LiveStopped, train_live
+from rtrl.training import lifecycle
 from rtrl.training.checkpoint import latest_checkpoint
 from tests.realtime.test_live import ENV, VIRTUAL, rows, spec
 
@@ -56,14 +57,14 @@ def test_a_second_signal_during_the_final_checkpoint_stops_at_once_without_it(
     tmp_path, monkeypatch
 ):
     signal_at(monkeypatch, 130)
-    save = live_lifecycle.save_checkpoint
+    save = lifecycle.save_checkpoint
 
     def interrupted_save(folder, step, *args, **kwargs):  # type: ignore[no-untyped-def]
         if step == 130:
             os.kill(os.getpid(), signal.SIGINT)  # the user presses Ctrl-C again
         return save(folder, step, *args, **kwargs)
 
-    monkeypatch.setattr(live_lifecycle, "save_checkpoint", interrupted_save)
+    monkeypatch.setattr(lifecycle, "save_checkpoint", interrupted_save)
     with pytest.raises(LiveStopped, match="without a checkpoint; the run resumes from step 100"):
         train_live(spec(tmp_path, eval_at_start=False, checkpoint_every=100), VIRTUAL)
     run = tmp_path / "run"

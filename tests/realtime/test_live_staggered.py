@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import multiprocessing
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,8 @@ from rtrl.training.checkpoint import latest_checkpoint
 from rtrl.training.run_dir import RunDirError
 from tests.realtime.test_live import ENV, rows, spec
 
+#: The shared-memory blocks before any test here ran (a run must unlink its own).
+SHM_BEFORE = set(Path("/dev/shm").iterdir())
 #: 175 ms at dt 50 ms: 3.5 steps per decision
 SLOW = dict(dt=0.05, clock="virtual", compute_ms=175)
 
@@ -82,3 +86,29 @@ def test_one_actor_runs_keep_their_buffer_columns(tmp_path):
 def test_bad_worker_settings_are_refused(fields, message):
     with pytest.raises(ValueError, match=message):
         LiveConfig(**SLOW, **fields)
+
+
+def test_worker_processes_act_with_the_process_learner_s_newest_snapshots(tmp_path):
+    config = LiveConfig(dt=0.02, inference_workers=2, inference_processes=True, rt_priority="off")
+    result = train_live(spec(tmp_path, steps=200, start_training=50, eval_every=200), config)
+    assert result.status == "finished"
+    assert result.updates > 0
+    folder = Path(result.timing_folder)
+    with (folder / "steps.csv").open() as handle:
+        versions = [int(row["version"]) for row in csv.DictReader(handle)]
+    assert max(versions) > 0  # the workers read snapshots the learner published
+    assert set(Path("/dev/shm").iterdir()) <= SHM_BEFORE  # every block unlinked
+    assert multiprocessing.active_children() == []
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        dict(dt=0.02, inference_processes=True),
+        dict(dt=0.02, inference_workers=2, inference_processes=True, learner="thread"),
+        dict(**SLOW, inference_workers=2, inference_processes=True),
+    ],
+)
+def test_worker_processes_need_workers_the_wall_clock_and_the_process_learner(fields):
+    with pytest.raises(ValueError, match="--inference-processes needs"):
+        LiveConfig(**fields)

@@ -41,7 +41,7 @@ def saved_steps(monkeypatch: pytest.MonkeyPatch) -> list[int]:
         steps.append(step)
         return save(folder, step, *args)
 
-    monkeypatch.setattr("rtrl.training.loop.save_checkpoint", recording)
+    monkeypatch.setattr("rtrl.training.lifecycle.save_checkpoint", recording)
     return steps
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -119,6 +120,14 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         "a CPU-bound one under the GIL [default: none, one actor]",
     )
     group.add_argument(
+        "--inference-processes",
+        action="store_true",
+        default=default(False),
+        help="wall clock with --inference-workers: each worker computes in a process of its "
+        "own (a CPU-bound policy: N workers use N cores; auto is capped at the usable cores)"
+        + (", reading the process learner's snapshots" if training else ""),
+    )
+    group.add_argument(
         "--rt-priority",
         default=default("auto"),
         metavar="P",
@@ -149,6 +158,8 @@ def check(args: argparse.Namespace) -> None:
             "--late wait waits for the decision from the step's own observation; "
             "--inference-workers apply the newest finished one: use repeat or safe"
         )
+    if args.inference_processes and (args.inference_workers is None or args.clock != "wall"):
+        raise UserError("--inference-processes needs --inference-workers on the wall clock")
     if args.clock == "virtual" and args.rt_priority not in ("auto", "off"):
         raise UserError("--rt-priority P needs --clock wall: virtual time never waits")
 
@@ -220,8 +231,16 @@ def run(args: argparse.Namespace) -> int:
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
     compute_s = args.compute_ms / 1000
+    factory = functools.partial(run_policy, str(args.run_dir))
     loop = build_loop(
-        env, policy, config, args.clock, args.world, compute_s, inference_workers=pool
+        env,
+        policy,
+        config,
+        args.clock,
+        args.world,
+        compute_s,
+        inference_workers=pool,
+        policy_factory=factory if args.inference_processes else None,
     )
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)
@@ -250,6 +269,22 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(summary))
     print(f"per-step timing: {folder}/steps.csv, timing.png")
     return 0
+
+
+def run_policy(run_dir: str, index: int = 0) -> Any:
+    """RUN_DIR's deterministic policy on the loop's ``x``, built anew (in worker process
+    ``index``: ``--inference-processes``)."""
+    from rtrl.envs import make_env
+    from rtrl.envs.make import observation_form
+    from rtrl.training.evaluate_run import load_run_agent
+
+    spec, agent, _ = load_run_agent(Path(run_dir))
+    env = make_env(dataclasses.replace(spec.env, real_time=False, previous_action=False))
+    try:
+        form = observation_form(spec.env, env.observation_space)
+        return loop_policy(agent, spec.env, env.observation_space, form)
+    finally:
+        env.close()
 
 
 def loop_policy(agent: Any, env: Any, state_space: Any, form: str) -> Any:

@@ -215,6 +215,7 @@ CLOCK_FLAGS = (
     "learner",
     "rt_priority",
     "inference_workers",
+    "inference_processes",
 )
 
 
@@ -254,6 +255,7 @@ def live_config(args: argparse.Namespace, spec: Any) -> Any:
             learner=args.learner,
             rt_priority=_priority(args.rt_priority),
             inference_workers=workers(args.inference_workers),
+            inference_processes=bool(args.inference_processes),
         )
     except ValueError as error:
         raise UserError(str(error)) from None
@@ -261,7 +263,7 @@ def live_config(args: argparse.Namespace, spec: Any) -> Any:
 
 #: Clock flags that say where and how a live run executes, not what it learns: a resume
 #: may change them.
-PLACEMENT_FLAGS = ("learner", "rt_priority")
+PLACEMENT_FLAGS = ("learner", "rt_priority", "inference_processes")
 
 
 def resumed_live_config(args: argparse.Namespace, given: list[str]) -> Any:
@@ -288,6 +290,8 @@ def resumed_live_config(args: argparse.Namespace, given: list[str]) -> Any:
         changes["learner"] = args.learner
     if args.rt_priority is not None:
         changes["rt_priority"] = _priority(args.rt_priority)
+    if args.inference_processes is not None:
+        changes["inference_processes"] = args.inference_processes
     try:
         return dataclasses.replace(stored, **changes)
     except ValueError as error:

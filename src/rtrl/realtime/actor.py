@@ -70,8 +70,13 @@ def decide(
     policy: Callable[[Any], Any], version: Callable[[], int], clock: Clock, obs: Any
 ) -> tuple[Any, float, float, int]:
     """``policy(obs)`` on the wall clock: the action, its start and finish, and the version
-    read as it started (a thread actor's computation; the policy's exception propagates)."""
+    read as it started (a thread actor's computation; the policy's exception propagates).
+    A policy with ``call_versioned`` (worker processes) reports the version itself."""
     started = clock.now()
+    versioned = getattr(policy, "call_versioned", None)
+    if versioned is not None:
+        action, current = versioned(obs)
+        return action, started, clock.now(), current
     current = version()
     action = policy(obs)
     return action, started, clock.now(), current

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -59,10 +59,18 @@ class SnapshotBoard:
         return self.latest.version
 
 
+class Board(Protocol):
+    """What a policy reads: :class:`SnapshotBoard`, or the shared one of
+    :mod:`rtrl.realtime.shared_board` (its original or a reading copy in another process)."""
+
+    @property
+    def latest(self) -> Snapshot: ...
+
+
 class SnapshotPolicy:
     """The loop's policy: the newest snapshot, swapped in as each computation starts."""
 
-    def __init__(self, board: SnapshotBoard, deterministic: bool = False) -> None:
+    def __init__(self, board: Board, deterministic: bool = False) -> None:
         self.board, self.deterministic = board, deterministic
         self._current = board.latest
         self._next: Snapshot | None = None

@@ -69,7 +69,7 @@ from rtrl.realtime.live_lifecycle import LiveLifecycle
 from rtrl.realtime.loop import LoopConfig
 from rtrl.realtime.priority import resolve
 from rtrl.realtime.process_learner import make_learner
-from rtrl.realtime.session import WarmupPolicy, build_loop, next_folder
+from rtrl.realtime.session import WarmupPolicy, build_loop, next_folder, worker_factory
 from rtrl.realtime.snapshots import snapshot_policy
 from rtrl.realtime.telemetry import Telemetry
 from rtrl.realtime.world import World
@@ -194,12 +194,8 @@ class LiveTrainer(LiveLifecycle):
         self.state = LiveState()
         # The loop is made here, so that a world that does not fit fails before the run
         # starts; the board gets the restored agent in run().
-        policy = WarmupPolicy(
-            self.board,
-            self.config.warmup == "uniform",
-            space.shape or (),
-            derive_seed(seed, "warmup"),
-        )
+        warmup = (self.config.warmup == "uniform", space.shape or ())
+        policy = WarmupPolicy(self.board, *warmup, derive_seed(seed, "warmup"))
         form = observation_form(spec.env, self.world_env.observation_space)  # dict for images
         loop_config = LoopConfig(
             live.dt,
@@ -220,6 +216,9 @@ class LiveTrainer(LiveLifecycle):
                 version=policy.version,
                 world=world,
                 inference_workers=live.inference_workers,
+                policy_factory=(
+                    worker_factory(self.board, *warmup, seed) if live.inference_processes else None
+                ),
             )
         except ValueError as error:  # a world of other spaces
             self._close_envs()

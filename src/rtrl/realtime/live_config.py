@@ -84,6 +84,10 @@ class LiveConfig:
     """Staggered workers for a policy slower than a step (:mod:`rtrl.realtime.staggered`):
     ``N`` or ``"auto"``; None: one actor, whose decision from ``x_k`` lands at boundary
     ``k + 1`` or not at all."""
+    inference_processes: bool = False
+    """Wall clock with workers: each worker computes in a process of its own, reading the
+    process learner's snapshots (:mod:`rtrl.realtime.worker_processes`). Not part of the
+    run's identity."""
 
     def __post_init__(self) -> None:
         """One ``ValueError`` per bad field, naming the flag."""
@@ -113,6 +117,13 @@ class LiveConfig:
                     "--late wait waits for the decision from the step's own observation; "
                     "--inference-workers apply the newest finished one: use repeat or safe"
                 )
+        if self.inference_processes and (
+            self.inference_workers is None or self.clock != "wall" or self.learner == "thread"
+        ):
+            raise ValueError(
+                "--inference-processes needs --inference-workers on the wall clock, with the "
+                "process learner (whose shared snapshots the workers read)"
+            )
         if self.learner not in (None, "thread", "process"):
             raise ValueError(f"--learner must be thread or process, got {self.learner!r}")
         if self.learner == "process" and self.clock == "virtual":

@@ -29,19 +29,21 @@ from rtrl.realtime.live_config import (
     read_live_config,
 )
 from rtrl.realtime.plot import plot_timing
-from rtrl.training.checkpoint import (
-    CheckpointError,
-    save_checkpoint,
-)
+from rtrl.training.checkpoint import CheckpointError
 from rtrl.training.evaluation import EpisodeStats
 from rtrl.training.lifecycle import (
     TwoStageStop,
     check_stored_config,
-    checkpoint_to_restore,
     evaluate_and_log,
+    restore_run,
     resume_point,
+    save_run_checkpoint,
+    train_row,
 )
 from rtrl.training.run_dir import RunDirError
+
+#: Clock settings that say where a run computes, not what it learns: a resume may change them.
+PLACEMENT = ("learner", "rt_priority", "inference_processes")
 
 
 class LiveLifecycle:
@@ -152,28 +154,22 @@ class LiveLifecycle:
             )
         if not self.config.force:
             identity = [  # where the learner runs, at which priority: nothing it learns
-                {k: v for k, v in c.to_dict().items() if k not in ("learner", "rt_priority")}
+                {k: v for k, v in c.to_dict().items() if k not in PLACEMENT}
                 for c in (stored_live, self.live)
             ]
             clock = {"realtime": (identity[0], identity[1])}
             check_stored_config(self.run_dir, self.spec.to_dict(), clock)
 
     def _restore(self) -> None:
-        found = checkpoint_to_restore(self.run_dir, self.config.steps)
-        if found is None:
-            self.logger.open(None)
-            return
-        checkpoint, state = found
+        restore_run(self.run_dir, self.config.steps, self.logger, self._load)
+
+    def _load(self, checkpoint: Path, state: dict[str, Any]) -> None:
         loop = state["loop"]
         if not loop.get("live"):
             raise CheckpointError(f"{str(checkpoint)!r} is not a checkpoint of a live run")
-        try:
-            self.agent.load_state_dict(state["agent"])
-            self._load_buffer(checkpoint / "buffer.json")
-        except (ValueError, KeyError, FileNotFoundError) as error:
-            raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
+        self.agent.load_state_dict(state["agent"])
+        self._load_buffer(checkpoint / "buffer.json")
         self.state = LiveState.from_dict(loop)
-        self.logger.open(state["files"])
 
     def _load_buffer(self, manifest: Path) -> None:
         """The checkpoint's replay buffer. One saved before the ``ticks`` column existed keeps
@@ -246,21 +242,21 @@ class LiveLifecycle:
         now = time.perf_counter()
         since, since_step, since_updates, since_late, since_off = self._window_mark
         updates = self._updates()
-        row: dict[str, Any] = {"step": state.step, "phase": "train", **self._window.summary()}
         self._check_losses()
         sums, count = self.learner.take_metrics()
-        for key, total in sums.items():
-            row[key.split("/", 1)[-1]] = total / count
         state.elapsed += now - since
-        row.update(
+        row = train_row(
+            state.step,
+            self._window,
+            {key: total / count for key, total in sums.items()},
+            state.elapsed,
+            (state.step - since_step) / max(now - since, 1e-9),
+            self.threads,
             late_steps=self._late - since_late,
             off_tick_steps=self._off_ticks - since_off,
             updates=updates,
             updates_per_s=(updates - since_updates) / max(now - since, 1e-9),
             version=self.board.latest.version,
-            time_elapsed_s=state.elapsed,
-            time_threads=self.threads,
-            time_steps_per_s=(state.step - since_step) / max(now - since, 1e-9),
         )
         self.logger.log(row)
         self._window = EpisodeStats([], [])
@@ -301,8 +297,7 @@ class LiveLifecycle:
             "files": self.logger.sizes(),
             "live": self.live.to_dict(),
         }
-        save_checkpoint(self.run_dir.checkpoint, state.step, payload, self._save_buffer)
-        self.store.prune()
+        save_run_checkpoint(self.run_dir, self.store, state.step, payload, self._save_buffer)
 
     def _save_buffer(self, manifest: Path) -> None:
         self.store.save(self.buffer, manifest)

@@ -76,7 +76,13 @@ def plot_timing(folder: Path, title: str | None = None) -> Path | None:
     aged = bool(np.nanmax(ages) > 1)
     panels = PANELS + (AGED_PANELS if aged else ())
     count = len(panels) + learning + aged
-    fig, axes = plt.subplots(1, count, figsize=(4 * count, 3.6))
+    rows = 1 if count <= 5 else 2
+    columns = math.ceil(count / rows)
+    fig, grid = plt.subplots(rows, columns, figsize=(4 * columns, 3.6 * rows), squeeze=False)
+    axes = list(grid.reshape(-1))
+    for spare in axes[count:]:
+        spare.set_visible(False)
+    axes = axes[:count]
     if aged:
         _age_panel(axes[len(panels)], ages)
     for ax, (name, label, log) in zip(axes, panels, strict=False):

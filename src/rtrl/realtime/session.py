@@ -8,6 +8,7 @@ step into ``RUN_DIR/realtime/<n>/`` (:mod:`rtrl.realtime.telemetry`).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,12 +17,15 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from rtrl.envs.seeding import derive_seed
 from rtrl.realtime.acting import act_and_learn
 from rtrl.realtime.actor import Actor, ThreadActor, VirtualActor
 from rtrl.realtime.clock import Clock, VirtualClock, WallClock
-from rtrl.realtime.learner import SnapshotBoard, SnapshotPolicy
+from rtrl.realtime.learner import Board, SnapshotBoard, SnapshotPolicy
 from rtrl.realtime.loop import LoopConfig, RealTimeLoop
+from rtrl.realtime.shared_board import ReaderHandle, SharedSnapshotBoard
 from rtrl.realtime.staggered import (
+    AUTO_CAP,
     StaggeredThreadActor,
     StaggeredVirtualActor,
     Workers,
@@ -52,6 +56,7 @@ def build_loop(
     version: Callable[[], int] | None = None,
     world: Callable[[Clock], World] | None = None,
     inference_workers: Workers | None = None,
+    policy_factory: Callable[[int], Callable[[Any], Any]] | None = None,
 ) -> RealTimeLoop:
     """The loop for ``env`` and ``policy``.
 
@@ -65,6 +70,10 @@ def build_loop(
             ``stepped``; default: ``moving`` on the wall clock, ``stepped`` on the virtual one.
         inference_workers: ``N`` or ``"auto"`` staggered workers (threads on the wall clock,
             modelled on the virtual one; ``config.staggered`` must say so); None: one actor.
+        policy_factory: wall clock with workers: each worker computes in a process of its
+            own that builds its policy with this picklable callable of the worker's index
+            (a CPU-bound policy; ``policy`` is then not called). ``auto`` is capped at the
+            usable cores.
     """
     clock: Clock = WallClock() if clock_name == "wall" else VirtualClock()
     world_name = world_name or ("moving" if clock_name == "wall" else "stepped")
@@ -90,7 +99,13 @@ def build_loop(
         raise ValueError("config.staggered must say whether inference_workers are given")
     actor: Actor
     if inference_workers is not None and clock_name == "wall":
-        actor = StaggeredThreadActor(policy, clock, config.dt, inference_workers, version)
+        try:
+            actor = _wall_workers(
+                policy, clock, config.dt, inference_workers, version, policy_factory
+            )
+        except BaseException:
+            made.close()
+            raise
     elif inference_workers is not None:
         actor = StaggeredVirtualActor(policy, compute_s, config.dt, inference_workers, version)
     elif clock_name == "wall":
@@ -98,6 +113,25 @@ def build_loop(
     else:
         actor = VirtualActor(policy, compute_s, version)
     return RealTimeLoop(made, actor, clock, config)
+
+
+def _wall_workers(
+    policy: Callable[[Any], Any],
+    clock: Clock,
+    dt: float,
+    workers: Workers,
+    version: Callable[[], int],
+    factory: Callable[[int], Callable[[Any], Any]] | None,
+) -> StaggeredThreadActor:
+    """Staggered threads, each computing in the loop's process or in one of its own."""
+    if factory is None:
+        return StaggeredThreadActor(policy, clock, dt, workers, version)
+    from rtrl.realtime.worker_processes import ProcessPolicies
+    from rtrl.resources import usable_cores
+
+    cap = max(1, min(AUTO_CAP, usable_cores()))
+    pool = ProcessPolicies(factory, cap if workers == "auto" else workers)
+    return StaggeredThreadActor(pool, clock, dt, workers, version, cap=cap)
 
 
 def next_folder(run_dir: Path) -> Path:
@@ -132,11 +166,35 @@ def run_episodes(
     return results
 
 
+def board_policy(
+    reader: ReaderHandle, uniform: bool, shape: tuple[int, ...], seed: int, index: int
+) -> WarmupPolicy:
+    """Worker process ``index``'s policy in training while acting: the newest snapshot of
+    the learner's shared board, uniform before the first (each worker its own noise and
+    warm-up draws)."""
+    own = reader._replace(seed=derive_seed(reader.seed, "worker", index))
+    board = SharedSnapshotBoard.attach(own)
+    return WarmupPolicy(board, uniform, shape, derive_seed(seed, "worker", index))
+
+
+def worker_factory(
+    board: SnapshotBoard, uniform: bool, shape: tuple[int, ...], seed: int
+) -> Callable[[int], WarmupPolicy]:
+    """The factory of :func:`board_policy` for ``build_loop(policy_factory=...)``;
+    ``ValueError`` unless the board is shared (a process learner's)."""
+    if not isinstance(board, SharedSnapshotBoard):
+        raise ValueError(
+            "--inference-processes reads the snapshots of the process learner's shared "
+            "board: use --learner process (and a /dev/shm that holds it)"
+        )
+    return functools.partial(board_policy, board.reader, uniform, shape, seed)
+
+
 class WarmupPolicy:
     """The loop's policy: uniform actions before the first snapshot (``warmup = uniform``),
     then the newest snapshot (:class:`SnapshotPolicy`)."""
 
-    def __init__(self, board: SnapshotBoard, uniform: bool, shape: tuple[int, ...], seed: int):
+    def __init__(self, board: Board, uniform: bool, shape: tuple[int, ...], seed: int):
         self.board, self.uniform, self.shape = board, uniform, shape
         self.inner = SnapshotPolicy(board)
         self.rng = np.random.default_rng(seed)

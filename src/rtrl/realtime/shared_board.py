@@ -14,10 +14,11 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import time
 import weakref
 from collections.abc import Sequence
 from multiprocessing import shared_memory
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -144,6 +145,16 @@ def _offsets(specs: Sequence[ArraySpec]) -> tuple[list[int], int]:
     return offsets, end
 
 
+class ReaderHandle(NamedTuple):
+    """What another process needs to read a :class:`SharedSnapshotBoard`'s snapshots
+    (:meth:`SharedSnapshotBoard.attach`): staggered worker processes."""
+
+    block: SnapshotHandle
+    metadata: Any
+    bounds: Any
+    seed: int
+
+
 class SharedSnapshotBoard:
     """A :class:`SnapshotBoard` whose snapshots cross processes through shared memory.
 
@@ -175,6 +186,24 @@ class SharedSnapshotBoard:
         """What a learner process needs to write the snapshots."""
         block = self._open()
         return SnapshotHandle(block.block.name, block.specs)
+
+    @property
+    def reader(self) -> ReaderHandle:
+        """What another process needs to read the snapshots (:meth:`attach`)."""
+        return ReaderHandle(self.handle, self._metadata, self._bounds, self.seed)
+
+    @classmethod
+    def attach(cls, reader: ReaderHandle) -> SharedSnapshotBoard:
+        """A reading copy of the board of ``reader`` in this process: :attr:`latest` as the
+        original's; it never writes, and closing it never unlinks the block."""
+        board = cls.__new__(cls)
+        board.seed, board._metadata, board._bounds = reader.seed, reader.metadata, reader.bounds
+        board._block = SnapshotBlock.attach(reader.block)
+        while (read := board._block.read()) is None:  # a writer is busy: a moment
+            time.sleep(1e-4)
+        seq, version, arrays = read
+        board._cache = (seq, Snapshot(version, board._policy(version, arrays)))
+        return board
 
     @property
     def latest(self) -> Snapshot:

@@ -227,7 +227,9 @@ class StaggeredVirtualActor:
 class StaggeredThreadActor:
     """Staggered workers as threads on the wall clock (see the module docstring for when
     threads run in parallel). An exception in the policy is raised again by the loop's
-    next ``collect``."""
+    next ``collect``. ``policy`` may be a
+    :class:`~rtrl.realtime.worker_processes.ProcessPolicies` (each thread's computation in
+    a process of its own: ``cap`` its size); its ``close`` is called by :meth:`close`."""
 
     def __init__(
         self,
@@ -236,9 +238,10 @@ class StaggeredThreadActor:
         dt: float,
         workers: Workers,
         version: Callable[[], int] = _no_version,
+        cap: int = AUTO_CAP,
     ) -> None:
         self.policy, self.clock, self.version = policy, clock, version
-        self.count = WorkerCount(workers, dt)
+        self.count = WorkerCount(workers, dt, cap)
         self.completed = 0
         self._cond = threading.Condition()
         self._epoch = self._busy = 0
@@ -317,3 +320,6 @@ class StaggeredThreadActor:
             self._cond.notify_all()
         for thread in self._threads:
             thread.join(timeout / len(self._threads))
+        close = getattr(self.policy, "close", None)
+        if close is not None:  # worker processes (rtrl.realtime.worker_processes)
+            close()

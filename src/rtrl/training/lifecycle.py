@@ -1,8 +1,10 @@
 """The run-folder steps both trainers share (the turn-based ``Trainer`` and the live one):
-the stored-config check, the outcome markers before a run (:func:`open_run`), the
-checkpoint to restore, an evaluation with its row and plot (:func:`evaluate_and_log`), the
-two-stage stop (:class:`TwoStageStop`) and the message of a stop that keeps no checkpoint.
-One copy of each, so that they cannot drift.
+the stored-config check, the outcome markers before a run (:func:`open_run`), the restore
+of the latest checkpoint (:func:`restore_run`), the train rows (:func:`train_row`), an
+evaluation with its row and plot (:func:`evaluate_and_log`), the checkpoints
+(:func:`save_run_checkpoint`), the two-stage stop (:class:`TwoStageStop`) and the message
+of a stop that keeps no checkpoint. One copy of each, so that they cannot drift; what each
+trainer keeps in a checkpoint (its counters, its learner's state) stays its own.
 """
 
 from __future__ import annotations
@@ -14,7 +16,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rtrl.training.checkpoint import checkpoint_step, latest_checkpoint, load_state
+from rtrl.training.checkpoint import (
+    CheckpointError,
+    checkpoint_step,
+    latest_checkpoint,
+    load_state,
+    save_checkpoint,
+)
 from rtrl.training.config import NON_ALGORITHMIC
 from rtrl.training.evaluation import evaluate
 from rtrl.training.plot import plot_run
@@ -64,6 +72,67 @@ def checkpoint_to_restore(run_dir: RunDir, steps: int) -> tuple[Path, dict[str, 
             f"the checkpoint in {str(run_dir.root)!r} is at step {step}, beyond --steps {steps}"
         )
     return checkpoint, state
+
+
+def restore_run(
+    run_dir: RunDir,
+    steps: int,
+    logger: Any,
+    load: Callable[[Path, dict[str, Any]], None],
+) -> dict[str, Any] | None:
+    """Open ``logger`` for a run from scratch (None) or from the latest checkpoint, whose
+    state ``load(checkpoint, state)`` puts back (the agent, the buffer, the trainer's
+    counters) before the logger resumes at the checkpoint's file sizes; returns the state.
+
+    Raises:
+        RunDirError: the checkpoint is beyond ``steps``.
+        CheckpointError: ``load`` found it incompatible (a ``ValueError``, ``KeyError`` or
+            ``FileNotFoundError``), naming the checkpoint.
+    """
+    found = checkpoint_to_restore(run_dir, steps)
+    if found is None:
+        logger.open(None)
+        return None
+    checkpoint, state = found
+    try:
+        load(checkpoint, state)
+    except (ValueError, KeyError, FileNotFoundError) as error:
+        raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
+    logger.open(state["files"])
+    return state
+
+
+def save_run_checkpoint(
+    run_dir: RunDir,
+    store: Any,
+    step: int,
+    payload: dict[str, Any],
+    save_buffer: Callable[[Path], None],
+) -> None:
+    """Checkpoint ``step`` with ``payload`` (the caller has checked its losses first) and
+    the buffer through ``save_buffer``, then drop the chunks of ``store`` that only the
+    removed checkpoints referenced."""
+    save_checkpoint(run_dir.checkpoint, step, payload, save_buffer)
+    store.prune()
+
+
+def train_row(
+    step: int,
+    window: Any,
+    metrics: dict[str, float],
+    elapsed: float,
+    steps_per_s: float,
+    threads: Any,
+    **extra: Any,
+) -> dict[str, Any]:
+    """A train row of ``metrics.csv``: the episodes of the window (``EpisodeStats``), the
+    mean of each metric since the last row (named without its ``train/`` prefix), a
+    trainer's own columns (``extra``), then the time columns."""
+    row: dict[str, Any] = {"step": step, "phase": "train", **window.summary()}
+    row.update({key.split("/", 1)[-1]: value for key, value in metrics.items()})
+    row.update(extra)
+    row.update(time_elapsed_s=elapsed, time_threads=threads, time_steps_per_s=steps_per_s)
+    return row
 
 
 def resume_point(run_dir: RunDir) -> str:

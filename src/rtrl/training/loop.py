@@ -43,9 +43,7 @@ from rtrl.training.checkpoint import (
     BUFFER_MANIFEST,
     CHUNK_FOLDER,
     LEGACY_BUFFER_FILE,
-    CheckpointError,
     dropped_buffer_message,
-    save_checkpoint,
 )
 from rtrl.training.config import check_device
 from rtrl.training.episode import ReplayWarning
@@ -54,9 +52,11 @@ from rtrl.training.finite import data_problem
 from rtrl.training.lifecycle import (
     TwoStageStop,
     check_stored_config,
-    checkpoint_to_restore,
     evaluate_and_log,
     open_run,
+    restore_run,
+    save_run_checkpoint,
+    train_row,
 )
 from rtrl.training.metrics import MetricsLogger
 from rtrl.training.outcomes import RunResult, StoppedNow, TrainingDiverged
@@ -167,20 +167,14 @@ class Trainer:
         return RunResult(str(self.run_dir.root), self.state.step, status, self.last_eval)
 
     def _restore(self) -> None:
-        found = checkpoint_to_restore(self.run_dir, self.config.steps)
-        if found is None:
-            self.logger.open(None)
-            return
-        checkpoint, state = found
-        try:
-            self.agent.load_state_dict(state["agent"])
-            self._restore_buffer(checkpoint)
-            self.state = LoopState.from_dict(state["loop"], self.agent.device)
-        except (ValueError, KeyError, FileNotFoundError) as error:
-            raise CheckpointError(f"incompatible checkpoint {str(checkpoint)!r}: {error}") from None
+        if restore_run(self.run_dir, self.config.steps, self.logger, self._load) is not None:
+            self.state.resume_episode(self.env, self.config.seed, self.spec.env.id)
+
+    def _load(self, checkpoint: Path, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self._restore_buffer(checkpoint)
+        self.state = LoopState.from_dict(state["loop"], self.agent.device)
         self.warmup_rng.bit_generator.state = state["warmup_rng"]
-        self.logger.open(state["files"])
-        self.state.resume_episode(self.env, self.config.seed, self.spec.env.id)
 
     def _restore_buffer(self, checkpoint: Path) -> None:
         manifest = checkpoint / BUFFER_MANIFEST
@@ -310,14 +304,13 @@ class Trainer:
         state.elapsed += now - start
         steps_per_s = (state.step - start_step) / max(now - start, 1e-9)
         self._window_clock = (now, state.step)
-        row: dict[str, Any] = {"step": state.step, "phase": "train", **state.window.summary()}
+        means: dict[str, float] = {}
         if state.metric_count:
-            means = torch.stack(list(state.metric_sums.values())) / state.metric_count
-            for key, value in zip(state.metric_sums, means.tolist(), strict=True):
-                row[key.split("/", 1)[-1]] = value
-        row["time_elapsed_s"] = state.elapsed
-        row["time_threads"] = self.threads.threads
-        row["time_steps_per_s"] = steps_per_s
+            values = torch.stack(list(state.metric_sums.values())) / state.metric_count
+            means = dict(zip(state.metric_sums, values.tolist(), strict=True))
+        row = train_row(
+            state.step, state.window, means, state.elapsed, steps_per_s, self.threads.threads
+        )
         self.logger.log(row)
         state.window = EpisodeStats([], [])
         state.metric_sums, state.metric_count = {}, 0
@@ -341,8 +334,7 @@ class Trainer:
             "warmup_rng": self.warmup_rng.bit_generator.state,
             "files": self.logger.sizes(),
         }
-        save_checkpoint(self.run_dir.checkpoint, state.step, payload, self._save_buffer)
-        self.store.prune()  # the chunks only the removed checkpoints referenced
+        save_run_checkpoint(self.run_dir, self.store, state.step, payload, self._save_buffer)
 
     def _save_buffer(self, manifest: Path) -> None:
         if self.config.drop_buffer and self.state.step == self.config.steps:
