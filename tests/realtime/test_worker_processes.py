@@ -9,8 +9,13 @@ import threading
 import numpy as np
 import pytest
 
+from rtrl.agents import RTAC, RTACConfig
+from rtrl.envs import EnvConfig, make_env
 from rtrl.realtime import LoopConfig, RealTimeLoop, SteppedWorld
 from rtrl.realtime.clock import WallClock
+from rtrl.realtime.learner import SnapshotBoard
+from rtrl.realtime.session import worker_factory
+from rtrl.realtime.shared_board import SharedSnapshotBoard
 from rtrl.realtime.staggered import StaggeredThreadActor
 from rtrl.realtime.worker_processes import ProcessPolicies, WorkerFailed
 from tests.realtime.test_loop import Counter
@@ -72,3 +77,28 @@ def test_a_factory_that_fails_is_reported_and_leaves_no_process():
     with pytest.raises(WorkerFailed, match="no checkpoint"):
         ProcessPolicies(failing_factory, 2)
     assert multiprocessing.active_children() == []
+
+
+def test_a_worker_process_acts_with_the_newest_snapshot_of_the_shared_board():
+    env = make_env(EnvConfig("Pendulum-v1"))
+    agent = RTAC.from_env(RTACConfig(hidden_sizes=(8, 8)), env)
+    board = SharedSnapshotBoard(agent.numpy_policy(seed=0), version=0, seed=3)
+    pool = ProcessPolicies(worker_factory(board, False, (1,), seed=3), 1)
+    try:
+        x = np.zeros(env.observation_space.shape, np.float32)
+        assert pool.call_versioned(x)[1] == 0
+        for version in (1, 2):
+            board.publish(agent.numpy_policy(seed=version))
+            action, seen = pool.call_versioned(x)
+            assert seen == version  # the next computation takes the newest one
+            assert action.shape == (1,)
+    finally:
+        pool.close()
+        board.close()
+
+
+def test_a_thread_learner_s_board_cannot_feed_worker_processes():
+    env = make_env(EnvConfig("Pendulum-v1"))
+    agent = RTAC.from_env(RTACConfig(hidden_sizes=(8, 8)), env)
+    with pytest.raises(ValueError, match="--learner process"):
+        worker_factory(SnapshotBoard(agent.numpy_policy(seed=0)), False, (1,), seed=0)

@@ -125,7 +125,8 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         default=default(False),
         help="wall clock with --inference-workers: each worker computes in a process of its "
         "own (a CPU-bound policy: N workers use N cores; auto is capped at the usable cores)"
-        + (", reading the process learner's snapshots" if training else ""),
+        + (", reading the process learner's snapshots" if training else "")
+        + " [default: off]",
     )
     group.add_argument(
         "--rt-priority",
