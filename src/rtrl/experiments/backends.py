@@ -29,13 +29,14 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Literal, NamedTuple, Protocol, TextIO
+from typing import Any, Literal, NamedTuple, Protocol, TextIO
 
 from rtrl import resources
 from rtrl.experiments.run_folders import clear_failure, mark_failed
+from rtrl.realtime.live_config import LiveDiverged
 from rtrl.training.checkpoint import checkpoint_step, latest_checkpoint
 from rtrl.training.loop import TrainingDiverged, train
 from rtrl.training.run_dir import RunDir
@@ -117,6 +118,28 @@ class _Run(NamedTuple):
     key: str
     spec: RunSpec
     folder: Path
+    clock: Mapping[str, Any] | None = None
+
+
+def worker_run(run: RunLike, spec: RunSpec | None = None, folder: Path | None = None) -> _Run:
+    """What a worker needs of ``run`` (its spec and folder replaced where given)."""
+    spec = run.spec if spec is None else spec
+    return _Run(run.key, spec, run.folder if folder is None else folder, clock_of(run))
+
+
+def clock_of(run: RunLike) -> Mapping[str, Any] | None:
+    """A run's clock settings (None: the turn-based loop; a run without the field too)."""
+    return getattr(run, "clock", None)
+
+
+def _train(run: RunLike, spec: RunSpec) -> Any:
+    """Train ``spec``: against the run's clock if it has one, else the turn-based loop."""
+    clock = clock_of(run)
+    if clock is None:
+        return train(spec)
+    from rtrl.realtime.live import LiveConfig, train_live
+
+    return train_live(spec, LiveConfig.from_dict(dict(clock)))
 
 
 def execute(run: RunLike, threads: int) -> RunOutcome:
@@ -152,12 +175,12 @@ def execute(run: RunLike, threads: int) -> RunOutcome:
         print(f"== {run.key}: started {_now()} {where}", file=log)
         clear_failure(run.folder)  # a finished (or interrupted) try keeps no old failure
         try:
-            result = train(spec)
-            status: Status = result.status  # type: ignore[assignment]
+            result = _train(run, spec)
+            status: Status = result.status
             step = result.step
         except KeyboardInterrupt as interrupt:  # a second signal (StoppedNow), or before train
             status, step, error = "interrupted", _resume_step(run.folder), str(interrupt) or None
-        except TrainingDiverged as exc:  # its diverged.json is written
+        except (TrainingDiverged, LiveDiverged) as exc:  # its diverged.json is written
             status, step, error = "diverged", _resume_step(run.folder), str(exc)
         except Exception as exc:
             traceback.print_exc()

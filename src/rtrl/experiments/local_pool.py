@@ -43,6 +43,7 @@ from rtrl.experiments.backends import (
     _Run,
     _StopRequests,
     execute,
+    worker_run,
 )
 from rtrl.experiments.run_folders import mark_failed
 from rtrl.experiments.sweep_cost import launch_order
@@ -137,7 +138,7 @@ def run_pool(
 def _spawn(context: Any, run: RunLike, threads: int) -> _Child:
     reader, writer = context.Pipe(duplex=False)
     signals, signals_writer = context.Pipe(duplex=False)
-    args = (_Run(run.key, run.spec, run.folder), threads, writer, signals_writer, os.getpid())
+    args = (worker_run(run), threads, writer, signals_writer, os.getpid())
     process = context.Process(target=_child_main, args=args, name=f"rtrl {run.key}")
     process.start()
     writer.close()  # the child holds the write ends: EOF when it exits

@@ -38,6 +38,7 @@ from rtrl.experiments.backends import (
     _StopRequests,
     execute,
     run_memory_bytes,
+    worker_run,
 )
 from rtrl.experiments.ray_retry import ResubmitPolicy, TaskReport, final_outcome, resubmit_delay
 from rtrl.experiments.shared_fs import (
@@ -153,7 +154,7 @@ def _absolute_run(run: RunLike) -> _Run:
     folder, train = absolute(run.folder), run.spec.train
     out = str(absolute(train.out)) if train.out is not None else str(folder)
     spec = dataclasses.replace(run.spec, train=dataclasses.replace(train, out=out))
-    return _Run(run.key, spec, folder)
+    return worker_run(run, spec, folder)
 
 
 def _check_local_ray(ray: Any, threads: int, need: int) -> None:

@@ -72,6 +72,9 @@ class SweepRun(NamedTuple):
     seed: int
     spec: RunSpec
     folder: Path
+    clock: Mapping[str, Any] | None = None
+    """The setting's clock settings (``LiveConfig.to_dict()``): trained with
+    ``train_live``; None: the turn-based loop."""
 
     @property
     def key(self) -> str:
@@ -146,7 +149,7 @@ class Sweep:
                 for seed in self.seeds:
                     folder = Path(out) / setting.label / env_folder_name(env) / f"s{seed}"
                     spec = self.run_spec(setting, env, seed, folder)
-                    runs.append(SweepRun(setting.label, env, seed, spec, folder))
+                    runs.append(SweepRun(setting.label, env, seed, spec, folder, setting.clock))
         return runs
 
     def narrowed(
@@ -361,7 +364,9 @@ def _differences(stored: Sweep, sweep: Sweep) -> list[str]:
         old, new = before.get(setting.label), setting.to_dict()
         if old is not None and old != new:
             changed = ", ".join(
-                f"{key} {old[key]!r} -> {new[key]!r}" for key in new if old[key] != new[key]
+                f"{key} {old.get(key)!r} -> {new.get(key)!r}"
+                for key in sorted(set(old) | set(new))
+                if old.get(key) != new.get(key)
             )
             problems.append(f"setting {setting.label!r} differs ({changed})")
     if sweep.steps < stored.steps:  # a larger count extends the runs, as rtrl train does

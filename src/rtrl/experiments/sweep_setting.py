@@ -36,7 +36,7 @@ SWEEP_OWNED = {
     "out": "the sweep folder",
     "progress": "the sweep (always off)",
 }
-SETTING_KEYS = ("label", "agent", "real_time", "overrides")
+SETTING_KEYS = ("label", "agent", "real_time", "overrides", "clock")
 
 
 class SweepError(ValueError):
@@ -142,8 +142,9 @@ class Setting:
     """One line of a figure's legend: an agent in one interaction setting, with overrides.
 
     Example:
-        >>> Setting("sac-e-no-popart", "sac", real_time=False, overrides={"pop_art": False})
-        Setting(label='sac-e-no-popart', agent='sac', real_time=False, overrides={'pop_art': False})
+        >>> setting = Setting("sac-e", "sac", real_time=False, overrides={"pop_art": False})
+        >>> setting.overrides, setting.clock
+        ({'pop_art': False}, None)
     """
 
     label: str
@@ -155,6 +156,10 @@ class Setting:
     overrides: Mapping[str, Any] = field(default_factory=dict)
     """Config fields by flat name (``{"pop_art": False}``, ``{"beta": 0.4}``), over the
     paper defaults and the sweep's ``train``."""
+    clock: Mapping[str, Any] | None = None
+    """Train against a clock (``rtrl train --clock``): the fields of
+    :class:`~rtrl.realtime.live_config.LiveConfig` by name (``{"clock": "virtual", "dt":
+    0.05, "compute_ms": 145, "inference_workers": "auto"}``); None: the turn-based loop."""
 
     def __post_init__(self) -> None:
         label = check_folder_name(self.label, "setting label")
@@ -172,6 +177,27 @@ class Setting:
         where = f"setting {label!r} overrides"
         object.__setattr__(self, "overrides", check_fields(self.overrides, self.agent, where))
         self.spec({})  # the values too, over the paper defaults
+        if self.clock is not None:
+            object.__setattr__(self, "clock", self.live_config().to_dict())
+
+    def live_config(self) -> Any:
+        """The :class:`~rtrl.realtime.live_config.LiveConfig` of :attr:`clock` (None without
+        one); :class:`SweepError` naming the setting if it is invalid."""
+        if self.clock is None:
+            return None
+        from rtrl.realtime.live_config import LiveConfig
+
+        if not isinstance(self.clock, Mapping):
+            raise SweepError(f"setting {self.label!r}: clock is a table of clock settings")
+        if not self.real_time:
+            raise SweepError(
+                f"setting {self.label!r}: a clock gives the agent x = (s, a): real_time must "
+                "be true"
+            )
+        try:
+            return LiveConfig.from_dict(dict(self.clock))
+        except (ValueError, TypeError) as error:
+            raise SweepError(f"setting {self.label!r} clock: {error}") from None
 
     def spec(self, fields: Mapping[str, Any]) -> RunSpec:
         """The run's spec: paper defaults, then ``fields`` (the sweep's), then this setting's
@@ -185,12 +211,15 @@ class Setting:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-ready; :meth:`from_dict` inverts it."""
-        return {
+        data = {
             "label": self.label,
             "agent": self.agent,
             "real_time": self.real_time,
             "overrides": jsonable(self.overrides),
         }
+        if self.clock is not None:  # a setting without one writes what it always did
+            data["clock"] = jsonable(self.clock)
+        return data
 
     @classmethod
     def from_dict(cls, data: Any) -> Setting:
