@@ -95,8 +95,8 @@ def test_worker_processes_act_with_the_process_learner_s_newest_snapshots(tmp_pa
     assert result.updates > 0
     folder = Path(result.timing_folder)
     with (folder / "steps.csv").open() as handle:
-        versions = [int(row["version"]) for row in csv.DictReader(handle) if row["version"]]
-    assert len(versions) > 150  # the workers' decisions landed (with their versions)
+        versions = [int(row["version"]) for row in csv.DictReader(handle)]
+    assert len([v for v in versions if v >= 0]) > 150  # the workers' decisions landed (-1: late)
     # (that they read what the learner publishes is tested without the clock's race in
     # tests/realtime/test_worker_processes.py)
     assert set(Path("/dev/shm").iterdir()) <= SHM_BEFORE  # every block unlinked

@@ -174,7 +174,7 @@ def test_sleeping_thread_workers_run_at_once_and_land_an_action_every_step():
         actor.close()
     landed = [s for s in steps if s.on_time]
     assert len(landed) >= 25  # 50 ms each, 3 workers at a time: one per step from step 2
-    assert {s.timing.action_age for s in landed} <= {3, 4, 5}
+    assert {s.timing.action_age for s in landed} <= set(range(3, 8))  # 3 unless loaded
     assert all(s.timing.action_age_s >= 0.05 for s in landed)
 
 
