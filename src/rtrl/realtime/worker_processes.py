@@ -68,9 +68,9 @@ def serve(factory: Factory, index: int, conn: Connection) -> None:
 
 
 class ProcessPolicies:
-    """``workers`` processes, each running ``factory()``'s policy; a callable policy whose
-    calls from different threads run in different processes (one per thread, claimed on
-    its first call)."""
+    """``workers`` processes, process ``i`` running ``factory(i)``'s policy; a callable
+    policy whose calls from different threads run in different processes (one per thread,
+    claimed on its first call)."""
 
     def __init__(self, factory: Factory, workers: int) -> None:
         context = mp.get_context("spawn")
@@ -78,7 +78,6 @@ class ProcessPolicies:
         self._local = threading.local()
         self._free: list[Connection] = []
         self._processes: list[Any] = []
-        self.size = workers
         with thread_variables(1):
             for index in range(workers):
                 parent, child = context.Pipe()
