@@ -75,7 +75,7 @@ def run(args: argparse.Namespace, workers: str, folder: Path | None) -> dict[str
     if note:
         print(f"note: {note}")
     pool = parse_workers(workers)
-    config = LoopConfig(dt=args.dt, rt_priority=priority, staggered=True)
+    config = LoopConfig(dt=args.dt, rt_priority=priority)
     loop = build_loop(
         env, policy, config, "wall", "moving", inference_workers=pool, policy_factory=factory
     )

@@ -38,7 +38,7 @@ def run(workers, compute_steps: float, length: int = 60, late: str = "repeat"):
         if workers is None
         else StaggeredVirtualActor(state_policy, compute, DT, workers)
     )
-    config = LoopConfig(dt=DT, late=late, staggered=workers is not None, initial_action=[-1.0])
+    config = LoopConfig(dt=DT, late=late, initial_action=[-1.0])
     loop = RealTimeLoop(SteppedWorld(env, clock), actor, clock, config)
     return list(loop.episode(seed=0)), actor
 
@@ -99,7 +99,7 @@ def test_a_decision_overtaken_by_a_newer_one_is_dropped():
     durations = iter([5.5, 1.2, 5.5, 5.5] + [0.5] * 100)
     clock = VirtualClock()
     actor = StaggeredVirtualActor(state_policy, lambda: DT * next(durations), DT, 4)
-    config = LoopConfig(dt=DT, staggered=True, initial_action=[-1.0])
+    config = LoopConfig(dt=DT, initial_action=[-1.0])
     loop = RealTimeLoop(SteppedWorld(Counter(12), clock), actor, clock, config)
     steps = list(loop.episode(seed=0))
     applied = {s.index + 1: float(s.action[0]) for s in steps if s.on_time}
@@ -111,7 +111,7 @@ def test_a_decision_overtaken_by_a_newer_one_is_dropped():
 def test_no_decision_crosses_an_episode_boundary():
     clock = VirtualClock()
     actor = StaggeredVirtualActor(state_policy, 3.5 * DT, DT, 4)
-    config = LoopConfig(dt=DT, staggered=True, initial_action=[-1.0])
+    config = LoopConfig(dt=DT, initial_action=[-1.0])
     loop = RealTimeLoop(SteppedWorld(Counter(10), clock), actor, clock, config)
     list(loop.episode(seed=0))
     second = list(loop.episode(seed=1))
@@ -167,7 +167,7 @@ def test_sleeping_thread_workers_run_at_once_and_land_an_action_every_step():
     clock = WallClock()
     actor = StaggeredThreadActor(sleepy, clock, 0.02, 4)
     try:
-        config = LoopConfig(dt=0.02, staggered=True, initial_action=[-1.0])
+        config = LoopConfig(dt=0.02, initial_action=[-1.0])
         loop = RealTimeLoop(SteppedWorld(Counter(40), clock), actor, clock, config)
         steps = list(loop.episode(seed=0))
     finally:
@@ -184,7 +184,7 @@ def test_a_failing_worker_is_raised_by_the_loop():
 
     clock = WallClock()
     actor = StaggeredThreadActor(broken, clock, 0.01, 2)
-    config = LoopConfig(dt=0.01, staggered=True)
+    config = LoopConfig(dt=0.01)
     loop = RealTimeLoop(SteppedWorld(Counter(20), clock), actor, clock, config)
     with pytest.raises(RuntimeError, match="accelerator lost"):
         list(loop.episode(seed=0))

@@ -64,9 +64,7 @@ def test_each_worker_thread_computes_in_a_process_of_its_own():
 def test_a_policy_failure_in_a_worker_process_stops_the_loop_naming_it():
     clock = WallClock()
     actor = StaggeredThreadActor(ProcessPolicies(failing_policy, 1), clock, 0.01, 1)
-    loop = RealTimeLoop(
-        SteppedWorld(Counter(20), clock), actor, clock, LoopConfig(dt=0.01, staggered=True)
-    )
+    loop = RealTimeLoop(SteppedWorld(Counter(20), clock), actor, clock, LoopConfig(dt=0.01))
     with pytest.raises(RuntimeError, match="accelerator lost"):
         list(loop.episode(seed=0))
     actor.close()

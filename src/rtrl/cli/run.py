@@ -227,12 +227,11 @@ def run(args: argparse.Namespace) -> int:
         safe_action=safe,
         observation=form,
         rt_priority=priority,
-        staggered=pool is not None,
     )
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
     compute_s = args.compute_ms / 1000
-    factory = functools.partial(run_policy, str(args.run_dir))
+    factory = functools.partial(run_policy, str(args.run_dir)) if args.inference_processes else None
     loop = build_loop(
         env,
         policy,
@@ -241,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
         args.world,
         compute_s,
         inference_workers=pool,
-        policy_factory=factory if args.inference_processes else None,
+        policy_factory=factory,
     )
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)

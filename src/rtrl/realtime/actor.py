@@ -54,6 +54,8 @@ class Actor(Protocol):
     :mod:`rtrl.realtime.staggered`."""
 
     completed: int
+    waits: bool
+    """``wait_for`` gives the decision from a boundary's own observation (``--late wait``)."""
 
     def reset(self) -> None: ...
     def offer(self, obs: Any, index: int, at: float) -> None: ...
@@ -64,6 +66,26 @@ class Actor(Protocol):
 
 def _no_version() -> int:
     return 0
+
+
+def modelled(compute_s: float | Callable[[], float]) -> Callable[[], float]:
+    """A modelled compute time (a number, or a function called once per computation) as a
+    function whose every draw is checked: ``ValueError`` for a negative or NaN one."""
+    source = compute_s if callable(compute_s) else (lambda: float(compute_s))
+
+    def draw() -> float:
+        compute = float(source())
+        if not compute >= 0:
+            raise ValueError(f"a modelled compute time must be >= 0 s, got {compute!r}")
+        return compute
+
+    return draw
+
+
+def raise_if_failed(error: BaseException | None) -> None:
+    """The policy's exception, raised again in the loop's thread (a thread actor's)."""
+    if error is not None:
+        raise RuntimeError(f"the policy failed: {error!r}") from error
 
 
 def decide(
@@ -92,6 +114,8 @@ class VirtualActor:
         version: the snapshot version the policy acts with.
     """
 
+    waits = True
+
     def __init__(
         self,
         policy: Callable[[Any], Any],
@@ -99,7 +123,7 @@ class VirtualActor:
         version: Callable[[], int] = _no_version,
     ) -> None:
         self.policy, self.version = policy, version
-        self._compute = compute_s if callable(compute_s) else (lambda: float(compute_s))
+        self._compute = modelled(compute_s)
         self.completed = 0
         self._running: Decision | None = None  # finished = its modelled end
         self._epoch = self._running_epoch = 0
@@ -113,9 +137,7 @@ class VirtualActor:
         self._decisions: dict[int, Decision] = {}
 
     def _start(self, obs: Any, index: int, at: float, offered: float) -> None:
-        compute = float(self._compute())
-        if not compute >= 0:
-            raise ValueError(f"a modelled compute time must be >= 0 s, got {compute!r}")
+        compute = self._compute()
         version = self.version()
         self._running = Decision(self.policy(obs), index, at, at + compute, version, offered)
         self._running_epoch = self._epoch
@@ -171,6 +193,8 @@ class ThreadActor:
     An exception in the policy is raised again by the loop's next ``collect``/``wait_for``.
     """
 
+    waits = True
+
     def __init__(
         self,
         policy: Callable[[Any], Any],
@@ -213,8 +237,7 @@ class ThreadActor:
                 self._cond.notify_all()
 
     def _check(self) -> None:
-        if self._error is not None:
-            raise RuntimeError(f"the policy failed: {self._error!r}") from self._error
+        raise_if_failed(self._error)
 
     def reset(self) -> None:
         """A new episode: forget the waiting observation and the decisions; a computation

@@ -203,7 +203,6 @@ class LiveTrainer(LiveLifecycle):
             self.safe_action,
             observation=form,
             rt_priority=priority,
-            staggered=live.inference_workers is not None,
         )
         try:
             self.loop = build_loop(

@@ -137,9 +137,6 @@ class LoopConfig:
     rt_priority: int | None = None
     """Wall clock: the loop's thread runs each episode under Linux's ``SCHED_FIFO`` at this
     priority (:mod:`rtrl.realtime.priority`; None: the normal policy)."""
-    staggered: bool = False
-    """The actor is a pool of staggered workers (:mod:`rtrl.realtime.staggered`): it
-    never waits, so ``late`` must be ``repeat`` or ``safe``."""
 
     def check(self, world: World) -> None:
         """Raise ValueError naming the first bad field for this world."""
@@ -154,11 +151,6 @@ class LoopConfig:
             )
         if self.late == "safe" and self.safe_action is None:
             raise ValueError("late='safe' needs a safe_action")
-        if self.late == "wait" and self.staggered:
-            raise ValueError(
-                "late='wait' waits for the decision from the step's own observation; "
-                "staggered workers apply the newest finished one: use repeat or safe"
-            )
         if self.observation not in ("flat", "dict"):
             raise ValueError(f"observation must be 'flat' or 'dict', got {self.observation!r}")
         problem = fifo_problem(self.rt_priority)
@@ -185,6 +177,11 @@ class RealTimeLoop:
 
     def __init__(self, world: World, actor: Actor, clock: Clock, config: LoopConfig) -> None:
         config.check(world)
+        if config.late == "wait" and not actor.waits:
+            raise ValueError(
+                "late='wait' waits for the decision from the step's own observation; "
+                "staggered workers apply the newest finished one: use repeat or safe"
+            )
         self.world, self.actor, self.clock, self.config = world, actor, clock, config
         self.action_space = check_action_space(world.action_space)
         self.initial_action = self.default_initial_action(self.action_space, config)

@@ -21,13 +21,14 @@ from rtrl.envs.seeding import derive_seed
 from rtrl.realtime.acting import act_and_learn
 from rtrl.realtime.actor import Actor, ThreadActor, VirtualActor
 from rtrl.realtime.clock import Clock, VirtualClock, WallClock
-from rtrl.realtime.learner import Board, SnapshotBoard, SnapshotPolicy
+from rtrl.realtime.learner import Board, SnapshotPolicy
 from rtrl.realtime.loop import LoopConfig, RealTimeLoop
 from rtrl.realtime.shared_board import ReaderHandle, SharedSnapshotBoard
 from rtrl.realtime.staggered import (
     AUTO_CAP,
     StaggeredThreadActor,
     StaggeredVirtualActor,
+    WorkerCount,
     Workers,
 )
 from rtrl.realtime.telemetry import Telemetry
@@ -69,7 +70,7 @@ def build_loop(
         world_name: ``moving`` (the env ticks every ``config.dt`` on its own) or
             ``stepped``; default: ``moving`` on the wall clock, ``stepped`` on the virtual one.
         inference_workers: ``N`` or ``"auto"`` staggered workers (threads on the wall clock,
-            modelled on the virtual one; ``config.staggered`` must say so); None: one actor.
+            modelled on the virtual one); None: one actor.
         policy_factory: wall clock with workers: each worker computes in a process of its
             own that builds its policy with this picklable callable of the worker's index
             (a CPU-bound policy; ``policy`` is then not called). ``auto`` is capped at the
@@ -94,9 +95,6 @@ def build_loop(
         made = SteppedWorld(env, clock)
     config.check(made)
     version = version or (lambda: 0)
-    if config.staggered != (inference_workers is not None):
-        made.close()
-        raise ValueError("config.staggered must say whether inference_workers are given")
     actor: Actor
     if inference_workers is not None and clock_name == "wall":
         try:
@@ -112,7 +110,12 @@ def build_loop(
         actor = ThreadActor(policy, clock, version)
     else:
         actor = VirtualActor(policy, compute_s, version)
-    return RealTimeLoop(made, actor, clock, config)
+    try:
+        return RealTimeLoop(made, actor, clock, config)
+    except BaseException:  # late="wait" with workers that never wait
+        actor.close()
+        made.close()
+        raise
 
 
 def _wall_workers(
@@ -130,7 +133,7 @@ def _wall_workers(
     from rtrl.resources import usable_cores
 
     cap = max(1, min(AUTO_CAP, usable_cores()))
-    pool = ProcessPolicies(factory, cap if workers == "auto" else workers)
+    pool = ProcessPolicies(factory, WorkerCount(workers, dt, cap).most)
     return StaggeredThreadActor(pool, clock, dt, workers, version, cap=cap)
 
 
@@ -178,7 +181,7 @@ def board_policy(
 
 
 def worker_factory(
-    board: SnapshotBoard, uniform: bool, shape: tuple[int, ...], seed: int
+    board: Board, uniform: bool, shape: tuple[int, ...], seed: int
 ) -> Callable[[int], WarmupPolicy]:
     """The factory of :func:`board_policy` for ``build_loop(policy_factory=...)``;
     ``ValueError`` unless the board is shared (a process learner's)."""

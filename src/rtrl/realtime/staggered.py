@@ -35,7 +35,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, Literal
 
-from rtrl.realtime.actor import Decision, _no_version, decide
+from rtrl.realtime.actor import Decision, _no_version, decide, modelled, raise_if_failed
 from rtrl.realtime.clock import Clock
 
 Workers = int | Literal["auto"]
@@ -147,6 +147,8 @@ class StaggeredVirtualActor:
         version: the snapshot version the policy acts with.
     """
 
+    waits = False
+
     def __init__(
         self,
         policy: Callable[[Any], Any],
@@ -156,7 +158,7 @@ class StaggeredVirtualActor:
         version: Callable[[], int] = _no_version,
     ) -> None:
         self.policy, self.version = policy, version
-        self._compute = compute_s if callable(compute_s) else (lambda: float(compute_s))
+        self._compute = modelled(compute_s)
         self.count = WorkerCount(workers, dt)
         self.completed = 0
         self._running: list[tuple[float, int, Decision, int]] = []  # (finished, seq, d, epoch)
@@ -174,9 +176,7 @@ class StaggeredVirtualActor:
     def _start(self, at: float) -> None:
         assert self._waiting is not None
         (obs, index, offered), self._waiting = self._waiting, None
-        compute = float(self._compute())
-        if not compute >= 0:
-            raise ValueError(f"a modelled compute time must be >= 0 s, got {compute!r}")
+        compute = self._compute()
         version = self.version()
         decision = Decision(self.policy(obs), index, at, at + compute, version, offered, obs)
         self._seq += 1
@@ -230,6 +230,8 @@ class StaggeredThreadActor:
     next ``collect``. ``policy`` may be a
     :class:`~rtrl.realtime.worker_processes.ProcessPolicies` (each thread's computation in
     a process of its own: ``cap`` its size); its ``close`` is called by :meth:`close`."""
+
+    waits = False
 
     def __init__(
         self,
@@ -288,8 +290,7 @@ class StaggeredThreadActor:
                 self._cond.notify_all()
 
     def _check(self) -> None:
-        if self._error is not None:
-            raise RuntimeError(f"the policy failed: {self._error!r}") from self._error
+        raise_if_failed(self._error)
 
     def reset(self) -> None:
         """A new episode: running computations end, their results are dropped."""
