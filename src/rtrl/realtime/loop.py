@@ -52,8 +52,10 @@ from gymnasium import spaces
 
 from rtrl.realtime.actor import Actor, Decision
 from rtrl.realtime.clock import Clock
+from rtrl.realtime.delays import MeasuredDelays
 from rtrl.realtime.priority import fifo, fifo_problem
-from rtrl.realtime.world import World
+from rtrl.realtime.world import Reading, World
+from rtrl.wrappers.delay_layout import Delays
 from rtrl.wrappers.spaces import (
     check_action_space,
     chosen_action,
@@ -119,6 +121,8 @@ class Step:
     """The observation the applied decision was computed from, when it is not ``obs``
     (a staggered worker's older one, ``timing.action_age - 1`` steps before it); None
     otherwise."""
+    delays: Delays | None = None
+    """With measured delays (``LoopConfig.delays``): ``(α, κ, β)`` of ``next_obs``."""
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,11 @@ class LoopConfig:
     rt_priority: int | None = None
     """Wall clock: the loop's thread runs each episode under Linux's ``SCHED_FIFO`` at this
     priority (:mod:`rtrl.realtime.priority`; None: the normal policy)."""
+    delays: tuple[int, int] | None = None
+    """``(max α, max κ)``: ``x`` is the random-delay MDP's observation, its delays measured
+    from the world's stamps (:mod:`rtrl.realtime.delays`); None: ``x = (s, a)``."""
+    delay_observe: Literal["all", "state"] = "all"
+    """With ``delays``: ``"state"`` shows the received state alone."""
 
     def check(self, world: World) -> None:
         """Raise ValueError naming the first bad field for this world."""
@@ -153,6 +162,12 @@ class LoopConfig:
             raise ValueError("late='safe' needs a safe_action")
         if self.observation not in ("flat", "dict"):
             raise ValueError(f"observation must be 'flat' or 'dict', got {self.observation!r}")
+        if self.delays is not None and not (
+            len(self.delays) == 2 and all(isinstance(d, int) and d >= 0 for d in self.delays)
+        ):
+            raise ValueError(f"delays must be (max alpha, max kappa) >= 0, got {self.delays!r}")
+        if self.delay_observe not in ("all", "state"):
+            raise ValueError(f"delay_observe must be 'all' or 'state', got {self.delay_observe!r}")
         problem = fifo_problem(self.rt_priority)
         if problem is not None:
             raise ValueError(f"rt_priority: {problem}")
@@ -164,12 +179,22 @@ class Augment:
     def __init__(self, state_space: spaces.Space[Any], action_space: Any, form: str):
         self.state_space, self.action_space, self.form = state_space, action_space, form
 
+    delays = None
+
     def __call__(self, state: Any, action: Any) -> Any:
         if self.form == "dict":
             return dict_form(self.state_space, state, "action", action)
         return np.concatenate(
             [flatten(self.state_space, state), flatten(self.action_space, action)]
         )
+
+    def start(self, reading: Reading, action: Any) -> Any:
+        """``x_0`` at a reset (the interface of :class:`~rtrl.realtime.delays.MeasuredDelays`)."""
+        return self(reading.obs, action)
+
+    def next(self, reading: Reading, action: Any, new: bool, read_at: float) -> Any:
+        """``x_{k+1}`` from the reading after boundary ``k + 1``'s send of ``action``."""
+        return self(reading.obs, action)
 
 
 class RealTimeLoop:
@@ -190,7 +215,18 @@ class RealTimeLoop:
             if config.safe_action is None
             else chosen_action(self.action_space, config.safe_action)
         )
-        self.augment = Augment(world.observation_space, self.action_space, config.observation)
+        self.augment: Augment | MeasuredDelays = Augment(
+            world.observation_space, self.action_space, config.observation
+        )
+        if config.delays is not None:
+            self.augment = MeasuredDelays(
+                world.observation_space,
+                self.action_space,
+                config.observation,
+                *config.delays,
+                config.dt,
+                config.delay_observe,
+            )
         self.late_steps = 0
         self.steps = 0
         self.ended = False
@@ -232,7 +268,7 @@ class RealTimeLoop:
         applied = self.initial_action
         self.world.send(applied)
         boundary = self.world.received_at
-        x = self.augment(reading.obs, applied)
+        x = self.augment.start(reading, applied)
         self.actor.offer(x, 0, self.clock.now())
         index = 0
         while True:
@@ -261,7 +297,8 @@ class RealTimeLoop:
             received = self.world.received_at
             reading = self.world.read()
             read_at = self.clock.now()
-            x_next = self.augment(reading.obs, action)
+            new = decision is not None or self.config.late == "safe"  # not a repeat
+            x_next = self.augment.next(reading, action, new, read_at)
             ended = self.ended = reading.terminated or reading.truncated
             if ended and self.safe_action is not None and not self.world.can_wait:
                 self.world.send(self.safe_action)  # at rest through the consumer's episode end
@@ -297,6 +334,7 @@ class RealTimeLoop:
                 timing=timing,
                 info=reading.info,
                 decision_obs=None if decision is None or chosen else decision.obs,
+                delays=self.augment.delays,
             )
             if ended:
                 return

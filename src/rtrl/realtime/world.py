@@ -45,6 +45,13 @@ class Reading:
     """Clock time at which ``obs`` was produced (its age is the boundary time minus this)."""
     ticks: int = 1
     """Env steps the reward sums (a self-moving world's ticks since the previous read)."""
+    produced_by: int | None = None
+    """Which ``send`` since the reset (0: the first) held the action that produced ``obs``
+    (None: not known, as at a reset). The measured delays (:mod:`rtrl.realtime.delays`)
+    read it; a world that does not count its sends leaves it None."""
+    applied_from: int | None = None
+    """Which ``send`` holds the action applied from ``obs`` on: the one in force when the
+    reading is taken (None: not known)."""
 
 
 class World(Protocol):
@@ -85,10 +92,11 @@ class SteppedWorld:
         self.received_at = 0.0
         self._held: Any = None
         self._reading: Reading | None = None
+        self._sends = 0
 
     def reset(self, seed: int | None = None) -> Reading:
         obs, info = self.env.reset(seed=seed)
-        self._held = None
+        self._held, self._sends = None, 0
         self._reading = Reading(obs, 0.0, False, False, info, self.clock.now(), 0)
         return self._reading
 
@@ -97,12 +105,13 @@ class SteppedWorld:
         if self._reading is None:
             raise gym.error.ResetNeeded("call reset() before send()")
         held, self._held = self._held, action  # held even if the step raises (a safe action)
+        sent, self._sends = self._sends, self._sends + 1
         if held is not None:  # the step the held action governed ends now
             obs, reward, terminated, truncated, info = self.env.step(held)
             # Stamped at the boundary: the observation's age includes env.step's time.
-            self._reading = Reading(
-                obs, float(reward), bool(terminated), bool(truncated), info, self.received_at
-            )
+            flags = bool(terminated), bool(truncated)
+            time = self.received_at
+            self._reading = Reading(obs, float(reward), *flags, info, time, 1, sent - 1, sent)
 
     @property
     def applied(self) -> Any:
@@ -145,6 +154,8 @@ class SelfMovingWorld:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._action: Any = initial_action
+        self._in_force = -1  # which send holds self._action (-1: initial_action, before any)
+        self._sends = 0
         self._origin = 0.0
         self._ticks = 0
         self._state: dict[str, Any] = {}
@@ -155,6 +166,7 @@ class SelfMovingWorld:
         self._ticks += 1
         s = self._state
         s.update(obs=obs, info=info, time=self._origin + self._ticks * self.dt)
+        s["produced_by"] = self._in_force
         s["reward"] += float(reward)
         s["pending_ticks"] += 1
         s["terminated"] = s["terminated"] or bool(terminated)
@@ -197,6 +209,7 @@ class SelfMovingWorld:
         self._stop_thread()
         obs, info = self.env.reset(seed=seed)
         self._action, self._ticks, self._error = self.initial_action, 0, None
+        self._in_force, self._sends = -1, 0
         self._origin = self.clock.now()
         self._state = dict(
             obs=obs,
@@ -206,6 +219,7 @@ class SelfMovingWorld:
             pending_ticks=0,
             terminated=False,
             truncated=False,
+            produced_by=None,
         )
         return self.read()
 
@@ -228,7 +242,8 @@ class SelfMovingWorld:
                     self._catch_up(self.received_at)
                 self._raise_error()
             finally:  # held even when the world failed (a safe action)
-                self._action = action
+                self._action, self._in_force = action, self._sends
+                self._sends += 1
             if not self.clock.virtual and self._thread is None and not self._done():
                 self._start_thread()
 
@@ -251,6 +266,8 @@ class SelfMovingWorld:
                 dict(s["info"]),
                 s["time"],
                 s["pending_ticks"],
+                s["produced_by"],
+                None if s["produced_by"] is None else self._in_force,
             )
             s["reward"], s["pending_ticks"] = 0.0, 0
             return reading

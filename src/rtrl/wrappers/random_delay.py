@@ -46,7 +46,7 @@ Observe = Literal["all", "state"]
 
 #: Mixed with the reset seed for the delay draws: a stream of its own, so that the delays
 #: neither consume nor mirror the wrapped env's random numbers.
-_DELAY_STREAM: Final[int] = 0x52444D50  # "RDMP"
+DELAY_STREAM: Final[int] = 0x52444D50  # "RDMP"
 
 
 @dataclass
@@ -258,7 +258,7 @@ class RandomDelayMDP(gym.Wrapper[Any, ActType, ObsType, ActType], gym.utils.Reco
         """Reset the env and the channels; ``seed`` also seeds the delay draws."""
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None or self._rng is None:  # as Gymnasium: None continues the stream
-            entropy = None if seed is None else [int(seed), _DELAY_STREAM]
+            entropy = None if seed is None else [int(seed), DELAY_STREAM]
             self._rng = np.random.default_rng(entropy)
         self._reset_state()
         c = [self.initial_action]
