@@ -209,7 +209,7 @@ def test_resampling_stops_at_the_batch_s_longest_backup(monkeypatch: pytest.Monk
     full = mixed_window()
     rows = torch.tensor([1, 2])  # n = 0 and n = 1
     assert isinstance(full.obs, torch.Tensor)
-    window = Window(*(field[rows] for field in full))
+    window = Window(*(field[rows] for field in full[:5]))
     noise = torch.stack(outside_noise(torch.Size((2, ACTION_DIM)), 3)).double()
     passes = 0
     act_policy = agent.model.act_policy
@@ -365,3 +365,25 @@ def test_trains_on_windows_of_a_wrapped_env(wrap) -> None:  # type: ignore[no-un
     assert all(bool(torch.isfinite(value)) for value in metrics.values())
     assert set(metrics) == set(DCAC.metric_keys)
     assert 1.0 <= float(metrics["train/backup_steps"]) <= 3.0
+
+
+def test_windows_that_start_on_an_off_tick_row_weigh_nothing() -> None:
+    """A clock's window of weight 0 (it starts on a step of 0 or 2+ world ticks) changes no
+    loss term: they equal those of the windows without it, exactly; Pop-Art sees only the
+    others' targets."""
+    agent = float64_agent(separate=False)
+    window = mixed_window()
+    noise = torch.stack(outside_noise(torch.Size((len(ROWS), ACTION_DIM)), 3)).double()
+    y = agent.value_target(window, noise)
+    weight = torch.tensor([1.0, 0.0, 1.0, 0.0, 1.0], dtype=torch.float64)
+    kept = torch.tensor([0, 2, 4])
+    weighted = agent.losses(window._replace(weight=weight), y, noise)
+    alone = agent.losses(Window(*(t[kept] for t in window[:5])), y[kept], noise[:, kept])
+    for name in ("value", "policy", "total"):
+        torch.testing.assert_close(getattr(weighted, name), getattr(alone, name))
+    unweighted = agent.losses(window, y, noise)
+    assert not torch.allclose(unweighted.value, alone.value)
+    one, other, single = make_dcac(), make_dcac(), mixed_window(torch.float32)
+    one.update(single._replace(weight=weight.float()))
+    other.update(single)
+    assert float(one.popart.mean) != pytest.approx(float(other.popart.mean))

@@ -86,7 +86,9 @@ def test_the_shared_buffer_samples_the_same_windows(obs_space, action_space) -> 
             add_episode(buffer, 0, 15, "terminated")
             add_episode(buffer, 30, 12, None)
         expected, got = sample_windows(local, 300, 3), sample_windows(shared, 300, 3)
-        for name in Window._fields:
+        assert expected.weight is None  # no ticks column
+        assert got.weight is None
+        for name in Window._fields[:-1]:
             assert torch.equal(getattr(expected, name), getattr(got, name)), name
         check_windows(got, 3, {0: (15, "terminated"), 30: (42, None)})
 
@@ -100,3 +102,24 @@ def test_bad_counts_and_an_empty_buffer_are_refused(obs_space, action_space) -> 
         sample_windows(buffer, 4, 0)
     with pytest.raises(ValueError, match="batch_size"):
         sample_windows(buffer, 0, 2)
+
+
+def test_a_clock_s_off_tick_rows_cut_windows_and_weigh_nothing(obs_space, action_space) -> None:
+    """A ``ticks`` column (a clock's buffer): a window stops before a row of 0 or 2+ ticks,
+    and one that starts on such a row has weight 0 (every other window 1)."""
+    extras = {"ticks": ((), np.int32)}
+    buffer = ReplayBuffer(obs_space, action_space, capacity=100, seed=4, extras=extras)
+    ticks = [1, 1, 1, 0, 1, 1, 2, 1, 1, 1]
+    observations = np.arange(11, dtype=np.float32)
+    for t in range(10):
+        obs, next_obs = np.full(3, t, np.float32), np.full(3, t + 1, np.float32)
+        buffer.add(obs, np.zeros(2), float(t), next_obs, False, t == 9, {"ticks": ticks[t]})
+    window = sample_windows(buffer, 2000, 4)
+    assert window.weight is not None
+    for row in range(2000):
+        t = int(window.obs[row, 0, 0])
+        cut = next((j for j in range(1, 4) if t + j < 10 and ticks[t + j] != 1), None)
+        expected = min(4, 10 - t, cut if cut is not None else 4)
+        assert int(window.length[row]) == expected, t
+        assert float(window.weight[row]) == float(ticks[t] == 1)
+    assert set(window.obs[:, 0, 0].tolist()) == set(observations[:10].tolist())

@@ -38,8 +38,11 @@ batch's longest also gets ``γ·(reward_scale·r_{n+1} − entropy_scale·log π
 each row sums up to its own cut; (b) it masks the bootstrap with the window's last
 ``done`` even when the cut is earlier; here the flag of the transition at the cut;
 (c) Pop-Art and the RTAC loss weighting as in rtrl's RTAC; (d) windows are cut at episode
-ends instead of dropped (:mod:`rtrl.buffers.windows`). The real-time runtime's late-row
-column (``chosen``) is not read: ``RandomDelayMDP`` records delays instead.
+ends instead of dropped (:mod:`rtrl.buffers.windows`). On a clock (``rtrl train --clock``
+with delays) windows are also cut before an off-tick row and weigh nothing when they start
+on one (``Window.weight``); the late-row column (``chosen``) is not read: the action sent is
+resampled anyway, and a late step is an action delay in the measured ``κ, β``
+(:mod:`rtrl.realtime.delays`), which the backup's cut reads.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ from torch import nn
 from rtrl.agents.common import OffPolicyAgent, autocast, flat, make_adam, seeded_init
 from rtrl.agents.rtac import RTAC, RTACConfig, optimise
 from rtrl.agents.rtac_networks import RTACNetworks, build_networks
-from rtrl.agents.weights import mse_sum
+from rtrl.agents.weights import mse_sum, one_tick, weighted_mean
 from rtrl.buffers.batch import Observation
 from rtrl.buffers.replay import ReplayBuffer
 from rtrl.buffers.windows import Window, sample_windows
@@ -202,7 +205,7 @@ class DCAC(OffPolicyAgent):
         noise = torch.stack(self.draw_noise(self.steps, shape))  # (K, B, A): ε of ã_0 … ã_{K−1}
         with autocast(self.config.bf16, self.device):
             y = self.value_target(window, noise)  # (1)-(3)
-            self.popart.update_(y, self.model.value_layers())  # (4)
+            self.popart.update_(one_tick(y, window.weight), self.model.value_layers())  # (4)
             loss = self.losses(window, y, noise)  # (5)-(6)
         return {**optimise(self, loss), "train/backup_steps": loss.backup_steps}
 
@@ -220,13 +223,14 @@ class DCAC(OffPolicyAgent):
         cfg = self.config
         obs = flat(window.obs)
         features = self.model.features(obs[:, 0])
-        value = mse_sum(self.model.values(features), self.popart.normalize(y))  # (5)
+        weight = window.weight  # windows that start on an off-tick row weigh nothing
+        value = mse_sum(self.model.values(features), self.popart.normalize(y), weight)  # (5)
         n = self.backup_steps(window)
         actions, log_prob = self.resample(obs, noise, self.model.policy(features), depth(n))
         x_next = self.bootstrap_state(obs, actions, n)
         v_next = self.popart.unnormalize(self.model.value_at(x_next, frozen=True).amin(0))
         rows = self.backup(cfg.entropy_scale * log_prob, -v_next, window.terminated, n)  # (6)
-        policy = self.popart.normalize(rows.mean())
+        policy = self.popart.normalize(weighted_mean(rows, weight))
         total = cfg.beta * policy + (1.0 - cfg.beta) * value
         steps = (n + 1).to(y.dtype).mean()
         return DCACLoss(value, policy, total, log_prob[:, 0].detach(), steps)

@@ -5,6 +5,10 @@ DCAC (Bouteiller et al., ICLR 2021, §4; docs/delays.md, "DCAC") backs its value
 :class:`~rtrl.buffers.ReplayBuffer`: slot ``g + j`` holds ``x_{t+j}`` and the transition that
 leaves it, so nothing is stored twice and a window needs no buffer of its own.
 
+**Off-tick rows** (a clock's buffer, whose ``ticks`` column counts the world's steps a
+transition spans: docs/realtime.md): a window is also cut before a row that is not exactly
+one tick, and a window that starts on one has ``weight`` 0 (no loss counts it).
+
 **Episode ends** (a choice; rlrd's ``TrajMemoryNoHidden`` differs): every held transition
 starts a window, and a window is *cut* at the first transition that ends its episode
 (terminated or truncated) or that is not held (the newest slot): ``length`` counts the
@@ -50,6 +54,8 @@ class Window(NamedTuple):
         truncated: ``(B, K)`` float32, 1.0 where the episode was cut by a time limit there.
         length: ``(B,)`` int64 transitions of the window's episode that are held, in
             ``[1, K]``.
+        weight: ``(B,)`` float32, 0.0 for a window that starts on an off-tick row (a
+            clock's buffer); None when the buffer has no ``ticks`` column (all count).
     """
 
     obs: Observation
@@ -57,6 +63,7 @@ class Window(NamedTuple):
     terminated: torch.Tensor
     truncated: torch.Tensor
     length: torch.Tensor
+    weight: torch.Tensor | None = None
 
     @property
     def steps(self) -> int:
@@ -77,12 +84,14 @@ class Window(NamedTuple):
             assert isinstance(batch.next_obs, torch.Tensor)
             obs = pair(batch.obs, batch.next_obs)
         length = torch.ones(batch.reward.shape[0], dtype=torch.int64, device=batch.reward.device)
+        ticks = batch.extras.get("ticks")
         return cls(
             obs,
             batch.reward.unsqueeze(1),
             batch.terminated.unsqueeze(1),
             batch.truncated.unsqueeze(1),
             length,
+            None if ticks is None else (ticks.reshape(-1) == 1).to(batch.reward.dtype),
         )
 
 
@@ -94,6 +103,7 @@ def window_slots(
     valid: np.ndarray,
     terminated: np.ndarray,
     truncated: np.ndarray,
+    ticks: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Index arithmetic of a window: ``(lengths (B,), observation slots (B, K + 1))``.
 
@@ -107,10 +117,14 @@ def window_slots(
         head: the published ``head`` (slots below it are complete).
         slots: ring size (``capacity + 1``).
         valid, terminated, truncated: ``(slots,)`` the buffer's columns, by storage row.
+        ticks: ``(slots,)`` a clock's ``ticks`` column: rows after the first that are not
+            one tick are not held (None: all are).
     """
     transition = starts[:, None] + np.arange(steps)  # (B, K)
     rows = transition % slots
     held = (transition + 1 < head) & valid.take(rows)
+    if ticks is not None:
+        held[:, 1:] &= ticks.take(rows[:, 1:]) == 1
     ended = terminated.take(rows) | truncated.take(rows)
     ended_before = (np.cumsum(ended, axis=1) - ended) > 0  # an end strictly before j
     lengths = np.logical_and.accumulate(held & ~ended_before, axis=1).sum(1)
@@ -133,8 +147,11 @@ def sample_windows(buffer: ReplayBuffer, batch_size: int, steps: int) -> Window:
         starts = buffer._draw(batch_size)
         head = int(counters[HEAD])  # read after the draw: everything below is complete
         flags = columns["valid"], columns["terminated"], columns["truncated"]
-        lengths, obs_slots = window_slots(starts, steps, head, slots, *flags)
+        ticks = columns.get("extra.ticks")
+        lengths, obs_slots = window_slots(starts, steps, head, slots, *flags, ticks)
         arrays = _gather(buffer, starts, lengths, obs_slots)
+        if ticks is not None:
+            arrays["weight"] = (ticks.take(starts % slots) == 1).astype(SCALAR_DTYPE)
         if int(starts.min()) + slots > int(counters[BEGIN]):  # read after the gather
             return _to_window(buffer, arrays, lengths)
     raise RuntimeError(
@@ -172,6 +189,7 @@ def _to_window(buffer: ReplayBuffer, arrays: dict[str, np.ndarray], lengths: np.
         terminated=buffer._tensor(arrays["terminated"]),
         truncated=buffer._tensor(arrays["truncated"]),
         length=buffer._tensor(lengths.astype(np.int64)),
+        weight=buffer._tensor(arrays["weight"]) if "weight" in arrays else None,
     )
 
 

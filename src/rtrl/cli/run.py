@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import json
 import math
@@ -27,7 +26,9 @@ deterministic, the policy's compute time is --compute-ms, the env is stepped by 
 (--world stepped). Per-step timing goes to RUN_DIR/realtime/<n>/steps.csv, summary.json
 and timing.png.
 A policy trained in the turn-based setting (--no-real-time) runs with a warning: it ignores
-the action that is being applied, so it acts one step late."""
+the action that is being applied, so it acts one step late. A policy trained with random
+delays (--observation-delay, --action-transfer) runs behind a link that draws them
+(docs/delays.md, "On a clock"), its observation's delays measured from the clock."""
 
 
 def add_parser(commands: Any) -> None:
@@ -185,19 +186,20 @@ def run(args: argparse.Namespace) -> int:
     from rtrl.realtime.loop import LoopConfig
     from rtrl.realtime.plot import plot_timing
     from rtrl.realtime.priority import resolve
-    from rtrl.realtime.session import build_loop, next_folder, run_episodes
+    from rtrl.realtime.session import (
+        build_loop,
+        link_of,
+        next_folder,
+        run_episodes,
+        world_env_config,
+    )
     from rtrl.realtime.telemetry import Telemetry, format_summary
     from rtrl.training.evaluate_run import load_run_agent
 
     check(args)
     spec, agent, step = load_run_agent(args.run_dir)
-    if spec.env.random_delays:
-        raise UserError(
-            f"{args.run_dir} trained with simulated random delays (RandomDelayMDP): its "
-            "policy reads the delays of that simulation, which a clock does not give; "
-            "rtrl run drives one-step real-time policies only (use rtrl eval)"
-        )
-    env = make_env(dataclasses.replace(spec.env, real_time=False, previous_action=False))
+    env = make_env(world_env_config(spec.env))
+    link = link_of(spec.env)
     form = observation_form(spec.env, env.observation_space)
     policy = loop_policy(agent, spec.env, env.observation_space, form)
     if not spec.env.real_time:
@@ -227,6 +229,8 @@ def run(args: argparse.Namespace) -> int:
         safe_action=safe,
         observation=form,
         rt_priority=priority,
+        delays=None if link is None else (link[0].max, link[1].max),
+        delay_observe=spec.env.delay_observe,
     )
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
@@ -241,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
         compute_s,
         inference_workers=pool,
         policy_factory=factory,
+        link=link,
     )
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)
@@ -276,10 +281,11 @@ def run_policy(run_dir: str, index: int = 0) -> Any:
     ``index``: ``--inference-processes``)."""
     from rtrl.envs import make_env
     from rtrl.envs.make import observation_form
+    from rtrl.realtime.session import world_env_config
     from rtrl.training.evaluate_run import load_run_agent
 
     spec, agent, _ = load_run_agent(Path(run_dir))
-    env = make_env(dataclasses.replace(spec.env, real_time=False, previous_action=False))
+    env = make_env(world_env_config(spec.env))
     try:
         form = observation_form(spec.env, env.observation_space)
         return loop_policy(agent, spec.env, env.observation_space, form)

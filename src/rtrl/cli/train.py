@@ -344,7 +344,8 @@ def run_live(spec: Any, live: Any) -> int:
         raise UserError(str(error), status=3) from None
     except LiveFailed as error:
         raise UserError(str(error), status=1) from None
-    if print_outcome(result, " (stepped RealTimeMDP copy)"):
+    copy = "RandomDelayMDP" if spec.env.random_delays else "RealTimeMDP"
+    if print_outcome(result, f" (stepped {copy} copy)"):
         return 0
     print(
         f"learner: {result.updates} updates, {result.updates_per_s:.1f} updates/s, "

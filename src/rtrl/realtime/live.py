@@ -34,7 +34,6 @@ __all__ = [
     "train_live",
 ]
 
-import dataclasses
 import shutil
 import signal
 import time
@@ -69,7 +68,14 @@ from rtrl.realtime.live_lifecycle import LiveLifecycle
 from rtrl.realtime.loop import LoopConfig
 from rtrl.realtime.priority import resolve
 from rtrl.realtime.process_learner import make_learner
-from rtrl.realtime.session import WarmupPolicy, build_loop, next_folder, worker_factory
+from rtrl.realtime.session import (
+    WarmupPolicy,
+    build_loop,
+    link_of,
+    next_folder,
+    worker_factory,
+    world_env_config,
+)
 from rtrl.realtime.snapshots import snapshot_policy
 from rtrl.realtime.telemetry import Telemetry
 from rtrl.realtime.world import World
@@ -145,16 +151,11 @@ class LiveTrainer(LiveLifecycle):
                 "training against a clock is real time by nature: the loop gives the agent "
                 "x = (s, a); drop --no-real-time (the turn-based env E has no clock)"
             )
-        if spec.agent == "dcac":
+        if spec.agent == "dcac" and not spec.env.random_delays:
             raise SpecError(
-                "dcac trains on windows, which do not carry the late and off-tick rows of a "
-                "clock yet: train it without --clock (rtac is DCAC's one-step case)"
-            )
-        if spec.env.random_delays:
-            raise SpecError(
-                "random delays (--observation-delay, --action-transfer) are simulated by the "
-                "stepped RandomDelayMDP; against a clock the delays are the clock's own: "
-                "train without --clock"
+                "dcac on a clock reads the measured delays of the random-delay observation: "
+                "add --observation-delay and/or --action-transfer (a network link's delays, "
+                "in steps; late steps add to them)"
             )
         if spec.train.update_every != 1:
             raise SpecError(
@@ -167,8 +168,7 @@ class LiveTrainer(LiveLifecycle):
         except ValueError as error:
             raise SpecError(str(error)) from None
         seed = self.config.seed
-        world_config = dataclasses.replace(spec.env, real_time=False, previous_action=False)
-        self.world_env = make_env(world_config)
+        self.world_env = make_env(world_env_config(spec.env))
         self.eval_env = make_env(spec.env)  # the stepped RealTimeMDP copy for evaluations
         agent_class = AGENTS[spec.agent][0]
         try:
@@ -197,12 +197,15 @@ class LiveTrainer(LiveLifecycle):
         warmup = (self.config.warmup == "uniform", space.shape or ())
         policy = WarmupPolicy(self.board, *warmup, derive_seed(seed, "warmup"))
         form = observation_form(spec.env, self.world_env.observation_space)  # dict for images
+        link = link_of(spec.env)
         loop_config = LoopConfig(
             live.dt,
             live.late,
             self.safe_action,
             observation=form,
             rt_priority=priority,
+            delays=None if link is None else (link[0].max, link[1].max),
+            delay_observe=spec.env.delay_observe,
         )
         try:
             self.loop = build_loop(
@@ -218,6 +221,7 @@ class LiveTrainer(LiveLifecycle):
                 policy_factory=(
                     worker_factory(self.board, *warmup, seed) if live.inference_processes else None
                 ),
+                link=link,
             )
         except ValueError as error:  # a world of other spaces
             self._close_envs()

@@ -8,6 +8,7 @@ step into ``RUN_DIR/realtime/<n>/`` (:mod:`rtrl.realtime.telemetry`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,11 +18,13 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from rtrl.envs.make import EnvConfig
 from rtrl.envs.seeding import derive_seed
 from rtrl.realtime.acting import act_and_learn
 from rtrl.realtime.actor import Actor, ThreadActor, VirtualActor
 from rtrl.realtime.clock import Clock, VirtualClock, WallClock
 from rtrl.realtime.learner import Board, SnapshotPolicy
+from rtrl.realtime.link import DelayedLink
 from rtrl.realtime.loop import LoopConfig, RealTimeLoop
 from rtrl.realtime.shared_board import ReaderHandle, SharedSnapshotBoard
 from rtrl.realtime.staggered import (
@@ -33,6 +36,9 @@ from rtrl.realtime.staggered import (
 )
 from rtrl.realtime.telemetry import Telemetry
 from rtrl.realtime.world import SelfMovingWorld, SteppedWorld, World
+from rtrl.wrappers.delay_distributions import DelayDistribution
+
+Link = tuple[DelayDistribution, DelayDistribution]
 
 ClockName = Literal["wall", "virtual"]
 WorldName = Literal["stepped", "moving"]
@@ -58,6 +64,7 @@ def build_loop(
     world: Callable[[Clock], World] | None = None,
     inference_workers: Workers | None = None,
     policy_factory: Callable[[int], Callable[[Any], Any]] | None = None,
+    link: Link | None = None,
 ) -> RealTimeLoop:
     """The loop for ``env`` and ``policy``.
 
@@ -75,6 +82,9 @@ def build_loop(
             own that builds its policy with this picklable callable of the worker's index
             (a CPU-bound policy; ``policy`` is then not called). ``auto`` is capped at the
             usable cores.
+        link: ``(observation_delay, action_transfer)``: the world sits behind a
+            :class:`~rtrl.realtime.link.DelayedLink` with these transfers (pair it with
+            ``config.delays``, whose observation measures them).
     """
     clock: Clock = WallClock() if clock_name == "wall" else VirtualClock()
     world_name = world_name or ("moving" if clock_name == "wall" else "stepped")
@@ -93,6 +103,8 @@ def build_loop(
         made = SelfMovingWorld(env, config.dt, clock, initial)
     else:
         made = SteppedWorld(env, clock)
+    if link is not None:
+        made = DelayedLink(made, *link, clock)
     config.check(made)
     version = version or (lambda: 0)
     actor: Actor
@@ -116,6 +128,31 @@ def build_loop(
         actor.close()
         made.close()
         raise
+
+
+def world_env_config(env: EnvConfig) -> EnvConfig:
+    """The env a clock's world steps: the turn-based one, without the real-time augmentation
+    or the simulated delays (the loop builds the observation; a link makes the delays)."""
+    return dataclasses.replace(
+        env,
+        real_time=False,
+        previous_action=False,
+        observation_delay=None,
+        action_transfer=None,
+        delay_observe="all",
+        conservative_delays=False,
+    )
+
+
+def link_of(env: EnvConfig) -> Link | None:
+    """The link's transfers for an env set with random delays (None without): its
+    distributions, their largest as constants for ``conservative_delays``."""
+    if not env.random_delays:
+        return None
+    alpha, kappa = env.delay_distributions()
+    if env.conservative_delays:
+        return DelayDistribution.constant(alpha.max), DelayDistribution.constant(kappa.max)
+    return alpha, kappa
 
 
 def _wall_workers(

@@ -5,7 +5,8 @@
 - appends one row to ``FOLDER/steps.csv`` (written in blocks of ``flush_every`` rows, so
   memory stays bounded however long the loop runs): ``index, boundary, period,
   boundary_error, obs_age, compute_s, lateness, action_age_s, action_interval, on_time,
-  version, ticks, reward, action_age``;
+  version, ticks, reward, action_age, alpha, kappa, beta`` (the last three: the delays
+  measured for the random-delay observation, :mod:`rtrl.realtime.delays`; empty without);
 - keeps, per quantity, a :class:`Quantiles` sketch (log-spaced histogram: median and p99
   to within 1.2 %, exact count, mean and max) in constant memory;
 - writes ``FOLDER/summary.json`` on :meth:`Telemetry.close` (and :meth:`summary` gives
@@ -52,7 +53,12 @@ COLUMNS = (
     "ticks",
     "reward",
     "action_age",
+    "alpha",
+    "kappa",
+    "beta",
 )
+#: The measured delays of the random-delay observation (empty cells without them).
+DELAY_NAMES = ("alpha", "kappa", "beta")
 
 
 class Quantiles:
@@ -110,6 +116,7 @@ class Telemetry:
         self.quantiles = {name: Quantiles() for name in QUANTITIES}
         self.steps = self.late = self.ticks = self.ramp = 0
         self.ages = Quantiles()
+        self.delays: dict[str, dict[int, int]] = {name: {} for name in DELAY_NAMES}
         self._rows: list[list[Any]] = []
         self._previous: float | None = None
         self._previous_new: float | None = None  # receipt of the last new decision
@@ -145,6 +152,11 @@ class Telemetry:
             self.quantiles[name].add(value)
         self.steps, self.late = self.steps + 1, self.late + (not step.on_time)
         self.ticks += t.ticks
+        delays: tuple[Any, ...] = ("", "", "")
+        if step.delays is not None:
+            delays = tuple(step.delays)
+            for name, value in zip(DELAY_NAMES, delays, strict=True):
+                self.delays[name][value] = self.delays[name].get(value, 0) + 1
         if self.folder is not None:
             row = [
                 step.index,
@@ -155,6 +167,7 @@ class Telemetry:
                 t.ticks,
                 step.reward,
                 t.action_age,
+                *delays,
             ]
             self._rows.append(row)
             if len(self._rows) >= self.flush_every:
@@ -186,6 +199,7 @@ class Telemetry:
             "ticks": self.ticks,
             "action_age_steps": self.ages.summary(),
             **{name: q.summary() for name, q in self.quantiles.items()},
+            "delays": {name: dict(sorted(counts.items())) for name, counts in self.delays.items()},
         }
 
     def close(self) -> dict[str, Any]:
@@ -211,6 +225,14 @@ def format_summary(summary: dict[str, Any]) -> str:
             f"inaction {100 * summary['inaction_share']:.2f} % of the steps after the first "
             f"action of each episode ({summary['ramp_steps']} steps before it)"
         )
+    delays = summary.get("delays", {})
+    if delays.get("alpha"):
+        steps = sum(delays["alpha"].values())
+        parts = [
+            f"{symbol} " + " ".join(f"{k}:{100 * n / steps:.0f}%" for k, n in delays[name].items())
+            for symbol, name in zip("ακβ", DELAY_NAMES, strict=True)
+        ]
+        lines.append("  measured delays (steps: share) " + "; ".join(parts))
     for name in QUANTITIES:
         s = summary[name]
         if s["n"]:
