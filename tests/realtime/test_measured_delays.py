@@ -13,8 +13,10 @@ from rtrl.realtime import (
     RealTimeLoop,
     SelfMovingWorld,
     SteppedWorld,
+    ThreadActor,
     VirtualActor,
     VirtualClock,
+    WallClock,
 )
 from rtrl.realtime.delays import steps_of
 from rtrl.realtime.link import DelayedLink
@@ -194,3 +196,31 @@ def test_the_age_of_a_state_in_steps(age, steps):
     """⌊age/dt + 1/4⌋: a stepped world's (just after a boundary) and a self-moving world's
     (mid-step) states of the same step count alike."""
     assert steps_of(age * 0.02, 0.02) == steps
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_on_the_wall_clock_the_measured_age_is_the_counted_one(moving):
+    """A moving world ticks mid-step, a stepped one at the boundary: ⌊age/dt + 1/4⌋ gives
+    the link's counted age for both (a few misses allowed: the machine is shared)."""
+    clock, dt = WallClock(), 0.03
+    env = gym.make("Pendulum-v1")
+    world = (
+        SelfMovingWorld(env, dt, clock, np.zeros(1, np.float32))
+        if moving
+        else SteppedWorld(env, clock)
+    )
+    actor = ThreadActor(lambda x: np.array([np.sin(x[2])], np.float32), clock)
+    config = LoopConfig(dt=dt, delays=(ALPHA.max, KAPPA.max))
+    loop = RealTimeLoop(DelayedLink(world, ALPHA, KAPPA, clock), actor, clock, config)
+    steps = []
+    try:
+        for step in loop.episode(seed=1):
+            steps.append(step)
+            if len(steps) == 60:
+                break
+    finally:
+        actor.close()
+        world.close()
+    agree = [s.delays.alpha == s.info["link_age"] for s in steps]
+    assert sum(agree) >= 54, [(s.delays, s.info["link_age"]) for s in steps]
+    assert {s.info["link_age"] for s in steps} >= {0, 1, 2}

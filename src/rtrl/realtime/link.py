@@ -22,7 +22,9 @@ Transfers end at boundaries: the link moves what has arrived whenever the loop s
 per boundary: it then forwards the action in force, so a stepped world still takes one step
 per boundary) and reads. Each reading carries its state's capture time and, as send numbers
 of the loop, which action produced it and which is applied from it, from which
-:class:`~rtrl.realtime.delays.MeasuredDelays` measures ``(α, κ, β)``.
+:class:`~rtrl.realtime.delays.MeasuredDelays` measures ``(α, κ, β)``; its ``info`` holds
+``link_age``, the boundaries since the link took the state from the world (the α that
+counting gives, to check the measured one against on the wall clock).
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ class _InFlight:
     reading: Reading
     arrival: int
     """The first boundary at which the loop may read it."""
+    capture: int
+    """The boundary at which the link took it from the world."""
 
 
 class DelayedLink:
@@ -80,6 +84,7 @@ class DelayedLink:
         self._forwarded: list[int] = []  # the loop's send behind each of the world's sends
         self._in_flight: deque[_InFlight] = deque()
         self._received: Reading | None = None
+        self._capture = 0  # the boundary at which the received state was taken
         self._last: Reading | None = None  # the world's last reading
         self._ended = False
 
@@ -126,7 +131,8 @@ class DelayedLink:
             if reading is not self._last and reading.ticks > 0:  # a state it produced
                 self._last = reading
                 arrival = boundary + delay(self._rng)
-                self._in_flight.append(_InFlight(self._renumbered(reading), arrival))
+                item = _InFlight(self._renumbered(reading), arrival, boundary)
+                self._in_flight.append(item)
                 self._ended = reading.terminated or reading.truncated
         return self._receive(boundary, ticks)
 
@@ -150,11 +156,13 @@ class DelayedLink:
         arrived = [i for i, item in enumerate(self._in_flight) if item.arrival <= boundary]
         reward = 0.0
         for _ in range(arrived[-1] + 1 if arrived else 0):
-            self._received = self._in_flight.popleft().reading
-            reward += self._received.reward
+            item = self._in_flight.popleft()
+            self._received, self._capture = item.reading, item.capture
+            reward += item.reading.reward
         received = self._received
         assert received is not None
-        return dataclasses.replace(received, reward=reward, ticks=ticks, info=dict(received.info))
+        info = {**received.info, "link_age": boundary - self._capture}
+        return dataclasses.replace(received, reward=reward, ticks=ticks, info=info)
 
     def close(self) -> None:
         self.world.close()
