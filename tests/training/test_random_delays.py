@@ -70,8 +70,8 @@ def test_a_one_step_window_is_a_different_run_with_one_step_backups(tmp_path: Pa
         ("sac", ["--delay-observe", "state"], "need random delays"),
         (
             "dcac",
-            ["--observation-delay", "1", "--clock", "virtual", "--dt", "0.05"],
-            "without --clock",
+            ["--clock", "virtual", "--dt", "0.05"],
+            "add --observation-delay and/or --action-transfer",
         ),
         ("dcac", ["--observation-delay", "1", "--window", "3"], "longer than the observation's 2"),
     ],
