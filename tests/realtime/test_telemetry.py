@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import math
@@ -96,3 +97,42 @@ def test_timing_plot_needs_steps(tmp_path):
     assert columns["version"].tolist() == [3.0, -1.0]
     assert plot_timing(tmp_path) == tmp_path / "timing.png"
     assert (tmp_path / "timing.png").stat().st_size > 0
+
+
+def test_measured_delays_are_recorded_summarised_and_plotted(tmp_path, monkeypatch):
+    """A loop with measured delays: the steps.csv columns, the summary's counts, the terminal
+    line and a timing panel of their shares."""
+    import gymnasium as gym
+
+    from rtrl.realtime import plot
+    from rtrl.realtime.link import DelayedLink
+    from rtrl.wrappers import DelayDistribution
+
+    clock = VirtualClock()
+    alpha, kappa = DelayDistribution.uniform(0, 2), DelayDistribution.constant(1)
+    world = DelayedLink(SteppedWorld(gym.make("Pendulum-v1"), clock), alpha, kappa, clock)
+    loop = RealTimeLoop(
+        world,
+        VirtualActor(lambda x: np.zeros(1, np.float32), 0.0),
+        clock,
+        LoopConfig(dt=0.05, delays=(2, 1)),
+    )
+    telemetry = Telemetry(tmp_path)
+    for step in loop.episode(seed=0):
+        telemetry.record(step)
+    summary = telemetry.close()
+    with (tmp_path / "steps.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    measured = [(int(r["alpha"]), int(r["kappa"]), int(r["beta"])) for r in rows]
+    for i, name in enumerate(("alpha", "kappa", "beta")):
+        counts = collections.Counter(m[i] for m in measured)
+        assert summary["delays"][name] == dict(sorted(counts.items()))
+    # the constant transfer from s_1 on (κ = 0 only while the reset's state is received)
+    assert summary["delays"]["kappa"][1] >= len(rows) - 2
+    assert {a for a, _, _ in measured} == {0, 1, 2}
+    assert "measured delays" in format_summary(summary)
+    panels = []
+    original = plot._delays_panel
+    monkeypatch.setattr(plot, "_delays_panel", lambda ax, s: (panels.append(s), original(ax, s)))
+    assert plot.plot_timing(tmp_path) == tmp_path / "timing.png"
+    assert len(panels) == 1

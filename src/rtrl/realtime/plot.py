@@ -4,8 +4,9 @@ Four histograms on log-spaced bins (milliseconds): the world's period between tw
 actions, the absolute boundary error, the applied decisions' compute time and the
 observation's age, each with its median and p99 marked; with decisions older than a step
 (staggered workers) also the applied action's age in steps and the interval between new
-actions (its spread: the jitter); and the snapshot version per step (when the run learned
-while acting). Late steps are counted in the title.
+actions (its spread: the jitter); with measured delays (a random-delay observation on a
+clock) the shares of ``α``, ``κ`` and ``β``; and the snapshot version per step (when the
+run learned while acting). Late steps are counted in the title.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ AGED_PANELS = (
     ("action_age_s", "age of the applied action", False),
     ("action_interval", "interval between new actions", False),
 )
+DELAY_COLUMNS = ("alpha", "kappa", "beta")
 
 
 def _age_panel(ax: Any, ages: np.ndarray) -> None:
@@ -43,6 +45,18 @@ def _age_panel(ax: Any, ages: np.ndarray) -> None:
         values, counts = np.unique(landed, return_counts=True)
         ax.bar(values, counts, color="C0")
         ax.set_xticks(values)
+
+
+def _delays_panel(ax: Any, steps: dict[str, np.ndarray]) -> None:
+    """The shares of the steps at each measured delay, ``α``, ``κ`` and ``β`` side by side."""
+    ax.set_title("measured delays", fontsize=9)
+    ax.set_xlabel("steps")
+    ax.set_ylabel("share of steps")
+    for offset, (name, symbol) in enumerate(zip(DELAY_COLUMNS, "ακβ", strict=True)):
+        column = steps[name]
+        values, counts = np.unique(column[np.isfinite(column)].astype(int), return_counts=True)
+        ax.bar(values + 0.27 * (offset - 1), counts / counts.sum(), 0.27, label=symbol)
+    ax.legend(fontsize=8)
 
 
 def read_steps(path: Path) -> dict[str, np.ndarray]:
@@ -75,7 +89,10 @@ def plot_timing(folder: Path, title: str | None = None) -> Path | None:
     ages = steps.get("action_age", np.zeros(1))
     aged = bool(np.nanmax(ages) > 1)
     panels = PANELS + (AGED_PANELS if aged else ())
-    count = len(panels) + learning + aged
+    delayed = all(name in steps for name in DELAY_COLUMNS) and bool(
+        np.isfinite(steps["alpha"]).any()
+    )
+    count = len(panels) + learning + aged + delayed
     rows = 1 if count <= 5 else 2
     columns = math.ceil(count / rows)
     fig, grid = plt.subplots(rows, columns, figsize=(4 * columns, 3.6 * rows), squeeze=False)
@@ -85,6 +102,8 @@ def plot_timing(folder: Path, title: str | None = None) -> Path | None:
     axes = axes[:count]
     if aged:
         _age_panel(axes[len(panels)], ages)
+    if delayed:
+        _delays_panel(axes[len(panels) + aged], steps)
     for ax, (name, label, log) in zip(axes, panels, strict=False):
         values = np.abs(steps[name][np.isfinite(steps[name])]) * 1e3
         ax.set_title(label, fontsize=9)
