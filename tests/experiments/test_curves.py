@@ -160,3 +160,22 @@ def test_cut_keeps_the_evaluations_at_or_before_the_step() -> None:
     assert cut(run, 200).returns.tolist() == [1.0, 2.0]
     assert cut(run, 199).steps.tolist() == [100]
     assert cut(run, 300).steps.tolist() == [100, 200, 300]
+
+
+def test_the_band_aligns_the_same_evaluation_of_seeds_a_few_steps_apart() -> None:
+    """Runs on a clock evaluate at the first episode end after each due step, a few steps
+    apart between seeds: the band puts each evaluation at its earliest step (not a zigzag of
+    one-seed points); runs on other schedules keep their own steps."""
+    from rtrl.experiments.curves import evaluation_steps
+
+    a = RunCurve(np.array([0, 2005, 4010]), np.array([-10.0, -5.0, -1.0]))
+    b = RunCurve(np.array([0, 2001, 4002]), np.array([-12.0, -7.0, -3.0]))
+    short = RunCurve(np.array([0, 2003]), np.array([-11.0, -6.0]))
+    got = band([a, b, short])
+    assert got.steps.tolist() == [0, 2001, 4002]
+    assert got.seeds.tolist() == [3, 3, 2]
+    assert got.mean[2] == pytest.approx(np.mean([smooth(a.returns)[2], smooth(b.returns)[2]]))
+    other = RunCurve(np.array([0, 1000, 2000]), np.array([1.0, 2.0, 3.0]))
+    assert [s.tolist() for s in evaluation_steps([a, other])] == [[0, 2005, 4010], [0, 1000, 2000]]
+    same = RunCurve(np.array([0, 2005, 4010]), np.array([0.0, 0.0, 0.0]))
+    assert band([a, same]).steps.tolist() == [0, 2005, 4010]

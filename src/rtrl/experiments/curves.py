@@ -221,11 +221,34 @@ class Band(NamedTuple):
     seeds: np.ndarray
 
 
+def evaluation_steps(runs: Sequence[RunCurve]) -> list[np.ndarray]:
+    """Each run's evaluation steps, those of one evaluation made equal where the runs took
+    it a few steps apart: a run trained against a clock evaluates at the first episode end
+    at or after each due step, which differs between seeds (random delays stretch episodes).
+    The ``i``-th evaluations of the runs are one when they lie closer together than half
+    the smallest gap between two evaluations of a run; they are then all put at the
+    earliest of them. Runs evaluated at the same steps are returned as they are."""
+    steps = [run.steps.astype(np.int64) for run in runs]
+    gaps = [np.diff(s) for s in steps if len(s) > 1]
+    if len(steps) < 2 or not gaps:
+        return steps
+    tolerance = min(int(g.min()) for g in gaps) / 2
+    longest = max(len(s) for s in steps)
+    firsts = []
+    for i in range(longest):
+        at = [int(s[i]) for s in steps if len(s) > i]
+        if max(at) - min(at) >= tolerance:
+            return steps  # different schedules: keep each run's own steps
+        firsts.append(min(at))
+    return [np.array(firsts[: len(s)], dtype=np.int64) for s in steps]
+
+
 def band(runs: Sequence[RunCurve]) -> Band:
-    """Smooth each run, then take mean ± t-CI over the runs that evaluated at each step."""
+    """Smooth each run, then take mean ± t-CI over the runs that evaluated at each step
+    (the steps of :func:`evaluation_steps`)."""
     by_step: dict[int, list[float]] = {}
-    for run in runs:
-        for step, value in zip(run.steps.tolist(), smooth(run.returns).tolist(), strict=True):
+    for run, steps in zip(runs, evaluation_steps(runs), strict=True):
+        for step, value in zip(steps.tolist(), smooth(run.returns).tolist(), strict=True):
             by_step.setdefault(step, []).append(value)
     steps = np.array(sorted(by_step), dtype=np.int64)
     values = [by_step[s] for s in steps.tolist()]
