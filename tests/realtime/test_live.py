@@ -25,6 +25,7 @@ from rtrl.training.checkpoint import latest_checkpoint, load_state
 from rtrl.training.evaluate_run import load_run_agent
 from rtrl.training.run_dir import RunDirError
 from rtrl.training.spec import RunSpec
+from tests.realtime.shm import left_over, record_blocks
 
 ENV = EnvConfig("Pendulum-v1", max_episode_steps=100)
 
@@ -299,13 +300,15 @@ def test_a_non_finite_loss_writes_no_checkpoint(tmp_path, monkeypatch, checkpoin
 
 # 22 s; the process learner's pieces are tested in tests/realtime/test_process_learner.py
 @pytest.mark.slow
-def test_wall_clock_training_learns_in_a_process_checkpoints_its_agent_and_resumes(tmp_path):
+def test_wall_clock_training_learns_in_a_process_checkpoints_its_agent_and_resumes(
+    tmp_path, monkeypatch
+):
     """The default learner: a process of its own (it starts in a few seconds: torch's
     import), the checkpoint holds its agent and version, a resume goes on from them."""
     config = LiveConfig(dt=0.02)
     assert config.learner_kind == "process"
     steps = dict(start_training=50, eval_every=1000, eval_at_start=False, checkpoint_every=1000)
-    blocks = set(Path("/dev/shm").iterdir())
+    blocks = record_blocks(monkeypatch)
     result = train_live(spec(tmp_path, steps=750, **steps), config)  # the child starts in seconds
     assert result.updates > 0
     run = Path(result.run_dir)
@@ -319,7 +322,8 @@ def test_wall_clock_training_learns_in_a_process_checkpoints_its_agent_and_resum
         not torch.equal(a, b)
         for a, b in zip(trained.model.parameters(), untrained.model.parameters(), strict=True)
     )  # the parent saved the child's trained agent, not its own untrained copy
-    assert set(Path("/dev/shm").iterdir()) <= blocks  # the buffer's and board's unlinked
+    assert len(blocks) >= 2  # the buffer's and the board's
+    assert left_over(blocks) == []  # unlinked
     longer = train_live(spec(tmp_path, steps=900, **steps), config)
     assert longer.status == "finished"
     again = load_state(latest_checkpoint(run / "checkpoint"))

@@ -15,10 +15,9 @@ from rtrl.realtime.live import LiveConfig, train_live
 from rtrl.realtime.live_config import LIVE_EXTRAS, buffer_extras
 from rtrl.training.checkpoint import latest_checkpoint
 from rtrl.training.run_dir import RunDirError
+from tests.realtime.shm import left_over, record_blocks
 from tests.realtime.test_live import ENV, rows, spec
 
-#: The shared-memory blocks before any test here ran (a run must unlink its own).
-SHM_BEFORE = set(Path("/dev/shm").iterdir())
 #: 175 ms at dt 50 ms: 3.5 steps per decision
 SLOW = dict(dt=0.05, clock="virtual", compute_ms=175)
 
@@ -88,7 +87,8 @@ def test_bad_worker_settings_are_refused(fields, message):
         LiveConfig(**SLOW, **fields)
 
 
-def test_worker_processes_act_with_the_process_learner_s_newest_snapshots(tmp_path):
+def test_worker_processes_act_with_the_process_learner_s_newest_snapshots(tmp_path, monkeypatch):
+    blocks = record_blocks(monkeypatch)
     config = LiveConfig(dt=0.02, inference_workers=2, inference_processes=True, rt_priority="off")
     result = train_live(spec(tmp_path, steps=200, start_training=50, eval_every=200), config)
     assert result.status == "finished"
@@ -99,7 +99,8 @@ def test_worker_processes_act_with_the_process_learner_s_newest_snapshots(tmp_pa
     assert len([v for v in versions if v >= 0]) > 150  # the workers' decisions landed (-1: late)
     # (that they read what the learner publishes is tested without the clock's race in
     # tests/realtime/test_worker_processes.py)
-    assert set(Path("/dev/shm").iterdir()) <= SHM_BEFORE  # every block unlinked
+    assert len(blocks) >= 2  # the buffer's and the board's
+    assert left_over(blocks) == []  # every block unlinked
     assert multiprocessing.active_children() == []
 
 
