@@ -8,6 +8,8 @@ through ``tiny_sweep`` (built once per test session).
 
 from __future__ import annotations
 
+import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -175,11 +177,29 @@ def make_sample_env() -> type[SampleEnv]:
 @pytest.fixture(scope="session")
 def tiny_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The folder of the real ``tiny`` sweep (4 runs of Pendulum-v1, ~15-30 s), run once per
-    session with the local backend, for the tests of ``rtrl plot`` and ``rtrl report``."""
+    session with the local backend, for the tests of ``rtrl plot`` and ``rtrl report``
+    (which only read it). Under pytest-xdist the workers share one: the first to get the
+    lock runs it, the others wait and read it."""
+    from filelock import FileLock
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker is None:
+        return _run_tiny_sweep(tmp_path_factory.mktemp("tiny-sweep"))
+    root = tmp_path_factory.getbasetemp().parent  # the workers' common folder
+    with FileLock(str(root / "tiny-sweep.lock")):
+        out, done = root / "tiny-sweep", root / "tiny-sweep.done"
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)  # a worker that failed half-way
+            out.mkdir()
+            _run_tiny_sweep(out)
+            done.touch()
+    return out
+
+
+def _run_tiny_sweep(out: Path) -> Path:
     from rtrl.experiments import check_or_write_sweep_json, load_sweep
     from rtrl.experiments.backends import run_local
 
-    out = tmp_path_factory.mktemp("tiny-sweep")
     sweep = load_sweep("tiny")
     check_or_write_sweep_json(sweep, out)
     outcomes = run_local(sweep.runs(out), workers=2, threads=1)

@@ -176,10 +176,11 @@ class LoopConfig:
 class Augment:
     """``x = (s, a)`` in RealTimeMDP's flat or dict form, from a state space and an action space."""
 
+    delays = None
+    """No measured delays (those of :class:`~rtrl.realtime.delays.MeasuredDelays`)."""
+
     def __init__(self, state_space: spaces.Space[Any], action_space: Any, form: str):
         self.state_space, self.action_space, self.form = state_space, action_space, form
-
-    delays = None
 
     def __call__(self, state: Any, action: Any) -> Any:
         if self.form == "dict":
