@@ -142,3 +142,19 @@ def test_rtrl_run_of_a_delayed_policy_on_the_virtual_clock_is_random_delay_mdp(t
     kappa = got["timing"]["delays"]["kappa"]  # WiFi transfers take 1-6 steps
     assert kappa.get("0", 0) <= 6  # only s_0's own code (0), until s_1 arrives
     assert max(int(k) for k in kappa) > 1
+
+
+def test_virtual_runs_behind_a_link_are_deterministic(tmp_path):
+    """The link draws from the episode's seed (each live episode resets with one), so two
+    runs of one spec store the same transitions and delays."""
+    short = dict(steps=150, eval_at_start=False)
+    a = train_live(spec(tmp_path / "a", **short), VIRTUAL)
+    b = train_live(spec(tmp_path / "b", **short), VIRTUAL)
+    assert steps_csv(Path(a.run_dir)) != []
+    columns = ("alpha", "kappa", "beta", "reward", "version")
+    rows_a, rows_b = steps_csv(Path(a.run_dir)), steps_csv(Path(b.run_dir))
+    assert [[r[c] for c in columns] for r in rows_a] == [[r[c] for c in columns] for r in rows_b]
+    env = make_env(DELAYED)
+    obs_a = stored(Path(a.run_dir), env)._columns["obs"]
+    obs_b = stored(Path(b.run_dir), env)._columns["obs"]
+    np.testing.assert_array_equal(obs_a, obs_b)
