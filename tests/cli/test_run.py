@@ -25,21 +25,27 @@ def virtual(run_dir: Path, flags: str):
     return run_rtrl("run", str(run_dir), "--dt", "0.05", "--clock", "virtual", *flags.split())
 
 
-def test_virtual_clock_with_a_fast_policy_is_the_rtmdp_return(run_dir: Path) -> None:
-    result = virtual(run_dir, "--compute-ms 10 --episodes 2 --seed 3 --json")
-    assert result.returncode == 0, result.stderr
-    got = json.loads(result.stdout)
+def stepped_returns(run_dir: Path, seeds: tuple[int, ...]) -> list[float]:
+    """The returns of the run's deterministic policy in its own env (``make_env(spec.env)``:
+    RealTimeMDP or RandomDelayMDP), stepped, one episode per seed."""
     spec, agent, _ = load_run_agent(run_dir)
-    env = make_env(spec.env)  # RealTimeMDP(E): Theorem 1
+    env = make_env(spec.env)
     returns = []
-    for seed in (3, 4):
+    for seed in seeds:
         obs, _ = env.reset(seed=seed)
         total, done = 0.0, False
         while not done:
             obs, reward, terminated, truncated, _ = env.step(agent.act(obs, deterministic=True))
             total, done = total + float(reward), terminated or truncated
         returns.append(total)
-    assert got["returns"] == returns
+    return returns
+
+
+def test_virtual_clock_with_a_fast_policy_is_the_rtmdp_return(run_dir: Path) -> None:
+    result = virtual(run_dir, "--compute-ms 10 --episodes 2 --seed 3 --json")
+    assert result.returncode == 0, result.stderr
+    got = json.loads(result.stdout)
+    assert got["returns"] == stepped_returns(run_dir, (3, 4))  # RealTimeMDP(E): Theorem 1
     assert got["timing"]["steps"] == 400
     assert got["timing"]["late_steps"] == 0
     assert got["timing"]["compute_s"]["max"] == pytest.approx(0.01)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from rtrl.agents import RTAC, RTACConfig, SACConfig
+from rtrl.agents import RTAC, DCACConfig, RTACConfig, SACConfig
 from rtrl.buffers import BufferStore, ReplayBuffer
 from rtrl.envs import EnvConfig, derive_seed, make_env
 from rtrl.realtime import live, live_config
@@ -30,8 +30,9 @@ from tests.realtime.shm import left_over, record_blocks
 ENV = EnvConfig("Pendulum-v1", max_episode_steps=100)
 
 
-def spec(tmp_path: Path, agent: str = "rtac", **train: Any) -> RunSpec:
-    config = (RTACConfig if agent == "rtac" else SACConfig)(hidden_sizes=(16, 16), batch_size=8)
+def spec(tmp_path: Path, agent: str = "rtac", env: EnvConfig = ENV, **train: Any) -> RunSpec:
+    configs = {"rtac": RTACConfig, "sac": SACConfig, "dcac": DCACConfig}
+    config = configs[agent](hidden_sizes=(16, 16), batch_size=8)
     fields = dict(
         steps=450,
         start_training=60,
@@ -43,7 +44,7 @@ def spec(tmp_path: Path, agent: str = "rtac", **train: Any) -> RunSpec:
         progress=False,
         out=str(tmp_path / "run"),
     )
-    return RunSpec(agent, ENV, config, TrainConfig(**{**fields, **train}))
+    return RunSpec(agent, env, config, TrainConfig(**{**fields, **train}))
 
 
 VIRTUAL = LiveConfig(dt=0.05, clock="virtual")

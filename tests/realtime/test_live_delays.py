@@ -13,16 +13,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rtrl.agents import DCACConfig, SACConfig
 from rtrl.buffers import BufferStore, ReplayBuffer
 from rtrl.envs import EnvConfig, make_env
 from rtrl.realtime import live
 from rtrl.realtime.live import LiveConfig, train_live
-from rtrl.training import TrainConfig
 from rtrl.training.checkpoint import latest_checkpoint
 from rtrl.training.evaluate_run import load_run_agent
 from rtrl.training.spec import RunSpec
+from tests.cli.test_run import stepped_returns
 from tests.cli_runner import run_rtrl
+from tests.realtime.test_live import spec as live_spec
 
 DELAYED = EnvConfig(
     "Pendulum-v1", max_episode_steps=100, observation_delay="0-2", action_transfer="0-1"
@@ -31,19 +31,8 @@ VIRTUAL = LiveConfig(dt=0.05, clock="virtual")
 
 
 def spec(tmp_path: Path, agent: str = "dcac", env: EnvConfig = DELAYED, **train: Any) -> RunSpec:
-    config = (DCACConfig if agent == "dcac" else SACConfig)(hidden_sizes=(16, 16), batch_size=8)
-    fields = dict(
-        steps=300,
-        start_training=60,
-        eval_every=300,
-        eval_episodes=1,
-        checkpoint_every=300,
-        log_every=100,
-        buffer_capacity=1000,
-        progress=False,
-        out=str(tmp_path / "run"),
-    )
-    return RunSpec(agent, env, config, TrainConfig(**{**fields, **train}))
+    fields = dict(steps=300, eval_every=300, checkpoint_every=300, log_every=100)
+    return live_spec(tmp_path, agent, env, **{**fields, **train})
 
 
 def steps_csv(run: Path) -> list[dict[str, str]]:
@@ -127,17 +116,8 @@ def test_rtrl_run_of_a_delayed_policy_on_the_virtual_clock_is_random_delay_mdp(t
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     got = json.loads(result.stdout)
-    spec_, agent, _ = load_run_agent(out)
-    env = make_env(spec_.env)  # the stepped RandomDelayMDP
-    returns = []
-    for seed in (3, 4):
-        obs, _ = env.reset(seed=seed)
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(agent.act(obs, deterministic=True))
-            total, done = total + float(reward), terminated or truncated
-        returns.append(total)
-    assert got["returns"] == pytest.approx(returns, rel=0, abs=0)
+    returns = stepped_returns(out, (3, 4))  # in the stepped RandomDelayMDP
+    assert got["returns"] == returns
     assert np.isfinite(returns).all()
     kappa = got["timing"]["delays"]["kappa"]  # WiFi transfers take 1-6 steps
     assert kappa.get("0", 0) <= 6  # only s_0's own code (0), until s_1 arrives
