@@ -224,3 +224,17 @@ def test_on_the_wall_clock_the_measured_age_is_the_counted_one(moving):
     agree = [s.delays.alpha == s.info["link_age"] for s in steps]
     assert sum(agree) >= 54, [(s.delays, s.info["link_age"]) for s in steps]
     assert {s.info["link_age"] for s in steps} >= {0, 1, 2}
+
+
+def test_only_the_recent_sends_are_kept():
+    """An episode may run for hours: the slots of old sends are not kept, and an old
+    position reads the oldest kept (its delay is clipped anyway)."""
+    from rtrl.realtime.delays import Recent
+
+    recent = Recent(keep=3)
+    for item in range(10, 16):
+        recent.append(item)
+    assert len(recent) == 6
+    assert [recent[i] for i in (3, 4, 5)] == [13, 14, 15]
+    assert recent[0] == 13  # older than kept: the oldest kept
+    assert recent[9] == 15  # past the end: the newest

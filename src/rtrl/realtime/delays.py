@@ -56,6 +56,30 @@ CAPTURE_SLACK = 0.25
 
 Observe = Literal["all", "state"]
 
+#: Sends whose slots are kept (about 20 s at 50 Hz): an episode may run for hours, and a
+#: delay reaching further back than this is clipped anyway.
+KEPT_SENDS = 1024
+
+
+class Recent:
+    """The last ``keep`` items of an append-only sequence, indexed by their position in the
+    whole sequence; an older position reads the oldest item kept."""
+
+    def __init__(self, keep: int = KEPT_SENDS) -> None:
+        self._items: deque[int] = deque(maxlen=keep)
+        self._count = 0
+
+    def append(self, item: int) -> None:
+        self._items.append(item)
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __getitem__(self, position: int) -> int:
+        first = self._count - len(self._items)
+        return self._items[min(max(position - first, 0), len(self._items) - 1)]
+
 
 def steps_of(age: float, dt: float) -> int:
     """``α`` of a state read ``age`` seconds after its capture: ``⌊age / dt + 1/4⌋ ≥ 0``."""
@@ -107,14 +131,15 @@ class MeasuredDelays:
         """The delays of the last observation built."""
         self.clipped = 0
         """Delays clipped into the layout's range since the construction."""
-        self._slots: list[int] = []
+        self._slots = Recent()
         self._sent: deque[Any] = deque(maxlen=self.num_actions)
         self._sent_flat: deque[np.ndarray] = deque(maxlen=self.num_actions)
 
     def start(self, reading: Reading, action: Any) -> Any:
         """``x_0`` at a reset: the first state, ``K`` copies of ``action`` (the initial
         one, sent at boundary 0 and arrived), ``(α, κ, β) = (0, 0, 1)``."""
-        self._slots = [0]
+        self._slots = Recent()
+        self._slots.append(0)
         flat = flatten(self.action_space, action)
         for _ in range(self.num_actions):
             self._sent.append(action)
@@ -126,7 +151,7 @@ class MeasuredDelays:
         """``x_m`` after boundary ``m``'s send of ``action`` (``new``: a fresh send, not a
         late rule's repeat) and read of ``reading`` at clock time ``read_at``."""
         m = len(self._slots)
-        self._slots.append(m if new else self._slots[-1])
+        self._slots.append(m if new else self._slots[m - 1])
         self._sent.append(action)
         self._sent_flat.append(flatten(self.action_space, action))
         alpha = steps_of(read_at - reading.time, self.dt)
@@ -142,7 +167,7 @@ class MeasuredDelays:
     def _slot(self, send: int | None) -> int:
         if send is None or send < 0:
             return 0
-        return self._slots[min(send, len(self._slots) - 1)]
+        return self._slots[send]
 
     def _clip(self, alpha: int, kappa: int, beta: int) -> Delays:
         clipped = Delays(

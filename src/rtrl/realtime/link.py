@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from rtrl.realtime.clock import Clock
+from rtrl.realtime.delays import Recent
 from rtrl.realtime.world import Reading, World
 from rtrl.wrappers.delay_distributions import DelayDistribution
 from rtrl.wrappers.random_delay import DELAY_STREAM
@@ -81,7 +82,7 @@ class DelayedLink:
         self._sends = 0
         self._queue: list[tuple[int, int, Any]] = []  # (arrival, send, action), a heap
         self._in_force: tuple[int, Any] | None = None  # (send, action) the world holds
-        self._forwarded: list[int] = []  # the loop's send behind each of the world's sends
+        self._forwarded = Recent()  # the loop's send behind each of the world's sends
         self._in_flight: deque[_InFlight] = deque()
         self._received: Reading | None = None
         self._capture = 0  # the boundary at which the received state was taken
