@@ -169,7 +169,7 @@ class LiveTrainer(LiveLifecycle):
             raise SpecError(str(error)) from None
         seed = self.config.seed
         self.world_env = make_env(world_env_config(spec.env))
-        self.eval_env = make_env(spec.env)  # the stepped RealTimeMDP copy for evaluations
+        self.eval_env = make_env(spec.env)  # the stepped RealTimeMDP (RandomDelayMDP) copy
         agent_class = AGENTS[spec.agent][0]
         try:
             self.agent = build_agent(spec, self.eval_env)
