@@ -31,7 +31,7 @@ from rtrl.envs import EnvConfig, make_env
 from rtrl.realtime.loop import LoopConfig
 from rtrl.realtime.plot import plot_timing
 from rtrl.realtime.priority import resolve
-from rtrl.realtime.session import build_loop
+from rtrl.realtime.session import build_loop, layout_bounds
 from rtrl.realtime.telemetry import Telemetry
 from rtrl.wrappers.delay_distributions import parse_delay_spec
 
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace, case: str, folder: Path | None) -> dict[str, o
     config = LoopConfig(
         dt=args.dt,
         rt_priority=priority,
-        delays=None if link is None else (delay.max, delay.max),
+        delays=layout_bounds(link),
     )
     ms = args.slow_ms if case == "link+late" else 0.0
     loop = build_loop(env, policy_of(ms), config, "wall", "moving", link=link)

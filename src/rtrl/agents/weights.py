@@ -8,9 +8,9 @@ gives the ``(B,)`` weights, :func:`mse_sum` and :func:`weighted_mean` the weight
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
+
+from rtrl.buffers.batch import tick_weights as tick_weights  # the rule lives with the batch
 
 
 def mse_sum(
@@ -28,14 +28,6 @@ def weighted_mean(rows: torch.Tensor, weights: torch.Tensor | None) -> torch.Ten
     if weights is None:
         return rows.mean()
     return (rows * weights).sum() / weights.sum().clamp(min=1)
-
-
-def tick_weights(batch: Any) -> torch.Tensor | None:
-    """``(B,)`` 1.0 for a transition that is exactly one tick of the world, 0.0 for one that
-    spans 0 or 2+ ticks (a self-moving world after an overrun: docs/realtime.md); None when
-    the batch has no ``ticks`` column (every row is one step). No loss weighs the others."""
-    ticks = batch.extras.get("ticks")
-    return None if ticks is None else (ticks.reshape(-1) == 1).to(batch.reward.dtype)
 
 
 def one_tick(y: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:

@@ -56,3 +56,11 @@ class Batch(NamedTuple):
             truncated=fn(self.truncated),
             extras={name: fn(tensor) for name, tensor in self.extras.items()},
         )
+
+
+def tick_weights(batch: Batch) -> torch.Tensor | None:
+    """``(B,)`` 1.0 for a transition that is exactly one tick of the world, 0.0 for one that
+    spans 0 or 2+ ticks (a self-moving world after an overrun: docs/realtime.md); None when
+    the batch has no ``ticks`` column (every row is one step). No loss weighs the others."""
+    ticks = batch.extras.get("ticks")
+    return None if ticks is None else (ticks.reshape(-1) == 1).to(batch.reward.dtype)

@@ -34,7 +34,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from rtrl.buffers.batch import Batch, Observation
+from rtrl.buffers.batch import Batch, Observation, tick_weights
 from rtrl.buffers.replay import BEGIN, HEAD, ReplayBuffer
 from rtrl.buffers.specs import SCALAR_DTYPE, positive_int
 
@@ -84,14 +84,13 @@ class Window(NamedTuple):
             assert isinstance(batch.next_obs, torch.Tensor)
             obs = pair(batch.obs, batch.next_obs)
         length = torch.ones(batch.reward.shape[0], dtype=torch.int64, device=batch.reward.device)
-        ticks = batch.extras.get("ticks")
         return cls(
             obs,
             batch.reward.unsqueeze(1),
             batch.terminated.unsqueeze(1),
             batch.truncated.unsqueeze(1),
             length,
-            None if ticks is None else (ticks.reshape(-1) == 1).to(batch.reward.dtype),
+            tick_weights(batch),
         )
 
 

@@ -188,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
     from rtrl.realtime.priority import resolve
     from rtrl.realtime.session import (
         build_loop,
+        layout_bounds,
         link_of,
         next_folder,
         run_episodes,
@@ -229,7 +230,7 @@ def run(args: argparse.Namespace) -> int:
         safe_action=safe,
         observation=form,
         rt_priority=priority,
-        delays=None if link is None else (link[0].max, link[1].max),
+        delays=layout_bounds(link),
         delay_observe=spec.env.delay_observe,
     )
     folder = next_folder(args.run_dir)

@@ -44,8 +44,6 @@ from rtrl.realtime.world import Reading
 from rtrl.wrappers.delay_layout import (
     Delays,
     RandomDelayLayout,
-    delayed_space,
-    delays_space,
     dict_observation,
     flat_observation,
 )
@@ -115,17 +113,6 @@ class MeasuredDelays:
         self.num_actions = max_alpha + max_kappa + 1
         self.layout = RandomDelayLayout.from_dims(
             form, flat_dim(state_space), flat_dim(action_space), max_alpha, max_kappa
-        )
-        self.observation_space = (
-            state_space
-            if observe == "state"
-            else delayed_space(
-                form,
-                state_space,
-                action_space,
-                self.num_actions,
-                delays_space(max_alpha, max_kappa),
-            )
         )
         self.delays = Delays(0, 0, 1)
         """The delays of the last observation built."""

@@ -71,6 +71,7 @@ from rtrl.realtime.process_learner import make_learner
 from rtrl.realtime.session import (
     WarmupPolicy,
     build_loop,
+    layout_bounds,
     link_of,
     next_folder,
     worker_factory,
@@ -204,7 +205,7 @@ class LiveTrainer(LiveLifecycle):
             self.safe_action,
             observation=form,
             rt_priority=priority,
-            delays=None if link is None else (link[0].max, link[1].max),
+            delays=layout_bounds(link),
             delay_observe=spec.env.delay_observe,
         )
         try:

@@ -155,6 +155,12 @@ def link_of(env: EnvConfig) -> Link | None:
     return alpha, kappa
 
 
+def layout_bounds(link: Link | None) -> tuple[int, int] | None:
+    """``LoopConfig.delays`` behind ``link``: the observation holds its largest transfers
+    (None without a link: ``x = (s, a)``)."""
+    return None if link is None else (link[0].max, link[1].max)
+
+
 def _wall_workers(
     policy: Callable[[Any], Any],
     clock: Clock,
