@@ -59,13 +59,13 @@ def times(*values):
     return lambda: next(it)
 
 
-def run(world, compute, late="repeat", safe=None, dt=1.0, steps=None, clock=None):
+def run(world, compute, late="repeat", safe=None, dt=1.0, steps=None, clock=None, delays=None):
     clock = clock or world.clock
     loop = RealTimeLoop(
         world,
         VirtualActor(state_policy, compute),
         clock,
-        LoopConfig(dt=dt, late=late, safe_action=safe),
+        LoopConfig(dt=dt, late=late, safe_action=safe, delays=delays),
     )
     out = []
     for step in loop.episode(seed=0):

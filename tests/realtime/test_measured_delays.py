@@ -22,7 +22,7 @@ from rtrl.realtime.delays import steps_of
 from rtrl.realtime.link import DelayedLink
 from rtrl.wrappers import DelayDistribution, RandomDelayMDP
 from rtrl.wrappers.delay_layout import Delays
-from tests.realtime.test_loop import Counter, linear_policy
+from tests.realtime.test_loop import Counter, linear_policy, run, times
 
 ALPHA = DelayDistribution.uniform(0, 3)
 KAPPA = DelayDistribution.categorical({0: 0.5, 1: 0.3, 2: 0.2})
@@ -127,19 +127,9 @@ def test_the_dict_form_behind_a_link_is_the_random_delay_mdp_s():
 def test_late_steps_age_the_applied_action():
     """No link, stepped world, a policy late at steps 2 and 3 (repeat): the world keeps
     applying the action sent at boundary 2, so κ and β grow by one per late step."""
-    compute = iter([0.5, 0.5, 2.5, 0.4, 0.5, 0.5, 0.5])
     clock = VirtualClock()
-    loop = RealTimeLoop(
-        SteppedWorld(Counter(), clock),
-        VirtualActor(lambda x: np.array([x[0]], np.float32), lambda: next(compute)),
-        clock,
-        LoopConfig(dt=1.0, delays=(0, 3)),
-    )
-    steps = []
-    for step in loop.episode(seed=0):
-        steps.append(step)
-        if len(steps) == 6:
-            break
+    compute = times(0.5, 0.5, 2.5, 0.4, 0.5, 0.5, 0.5)
+    _, steps = run(SteppedWorld(Counter(), clock), compute, steps=6, delays=(0, 3))
     assert [s.on_time for s in steps] == [True, True, False, False, True, True]
     # x_m's delays: the state of boundary m was produced by the action in force before it
     assert [s.delays for s in steps] == [
@@ -153,36 +143,16 @@ def test_late_steps_age_the_applied_action():
 
 
 def test_a_late_safe_action_is_a_new_send():
-    compute = iter([0.5, 1.5, 0.5, 0.5, 0.5])
     clock = VirtualClock()
-    loop = RealTimeLoop(
-        SteppedWorld(Counter(), clock),
-        VirtualActor(lambda x: np.array([x[0]], np.float32), lambda: next(compute)),
-        clock,
-        LoopConfig(dt=1.0, late="safe", safe_action=np.zeros(1), delays=(0, 3)),
-    )
-    steps = []
-    for step in loop.episode(seed=0):
-        steps.append(step)
-        if len(steps) == 3:
-            break
+    world, compute = SteppedWorld(Counter(), clock), times(0.5, 1.5, 0.5, 0.5, 0.5)
+    _, steps = run(world, compute, late="safe", safe=np.zeros(1), steps=3, delays=(0, 3))
     assert [s.delays for s in steps] == [Delays(0, 0, 1)] * 3
 
 
 def test_delays_beyond_the_layout_are_clipped_and_counted():
-    compute = iter([0.5] + [1.5] * 6 + [0.5] * 5)
     clock = VirtualClock()
-    loop = RealTimeLoop(
-        SteppedWorld(Counter(), clock),
-        VirtualActor(lambda x: np.array([x[0]], np.float32), lambda: next(compute)),
-        clock,
-        LoopConfig(dt=1.0, delays=(0, 1)),
-    )
-    steps = []
-    for step in loop.episode(seed=0):
-        steps.append(step)
-        if len(steps) == 6:
-            break
+    compute = times(0.5, *[1.5] * 6, *[0.5] * 5)
+    loop, steps = run(SteppedWorld(Counter(), clock), compute, steps=6, delays=(0, 1))
     assert max(s.delays.kappa for s in steps) == 1
     assert max(s.delays.beta for s in steps) == 2
     assert loop.augment.clipped > 0
