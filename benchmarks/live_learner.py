@@ -41,8 +41,9 @@ import numpy as np
 from rtrl.agents import RTAC, RTACConfig
 from rtrl.envs import EnvConfig, make_env
 from rtrl.realtime.learner import Learner, Snapshot, SnapshotBoard, SnapshotPolicy
+from rtrl.realtime.learners import make_learner
 from rtrl.realtime.loop import LoopConfig
-from rtrl.realtime.process_learner import ProcessLearner, make_learner
+from rtrl.realtime.process_learner import ProcessLearner
 from rtrl.realtime.session import build_loop
 from rtrl.realtime.telemetry import Telemetry
 

@@ -30,7 +30,8 @@ from rtrl.envs import EnvConfig, make_env
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn.numpy_policy import NumpyPolicy
 from rtrl.realtime.learner import Learner, Snapshot, SnapshotBoard, SnapshotPolicy
-from rtrl.realtime.process_learner import ProcessLearner, SyncPoint, make_learner
+from rtrl.realtime.learners import make_learner
+from rtrl.realtime.process_learner import ProcessLearner, SyncPoint
 from rtrl.realtime.shared_board import SharedSnapshotBoard, SnapshotBlock
 
 TINY = RTACConfig(hidden_sizes=(16, 16), batch_size=32)
@@ -428,5 +429,5 @@ def test_make_learner_falls_back_to_a_thread_saying_why(monkeypatch, closing):
     learner, note = make_learner("thread", agent, new_buffer, first, 32, 100)
     assert isinstance(learner, Learner)
     assert note is None
-    with pytest.raises(ValueError, match="'thread' or 'process'"):
+    with pytest.raises(ValueError, match="'thread', 'process' or 'ray'"):
         make_learner("fork", agent, new_buffer, first, 32, 100)

@@ -51,6 +51,7 @@ from rtrl.envs.make import observation_form
 from rtrl.realtime.acting import NonFiniteStep, act_and_learn
 from rtrl.realtime.clock import Clock
 from rtrl.realtime.learner import Snapshot
+from rtrl.realtime.learners import make_learner
 from rtrl.realtime.live_config import (
     LIVE_EXTRAS,
     LIVE_FILE,
@@ -62,12 +63,13 @@ from rtrl.realtime.live_config import (
     LiveState,
     LiveStopped,
     buffer_extras,
+    check_live_spec,
     read_live_config,
 )
 from rtrl.realtime.live_lifecycle import LiveLifecycle
 from rtrl.realtime.loop import LoopConfig
 from rtrl.realtime.priority import resolve
-from rtrl.realtime.process_learner import make_learner
+from rtrl.realtime.ray_cluster import RayPlacement
 from rtrl.realtime.session import (
     WarmupPolicy,
     build_loop,
@@ -80,9 +82,7 @@ from rtrl.realtime.session import (
 from rtrl.realtime.snapshots import snapshot_policy
 from rtrl.realtime.telemetry import Telemetry
 from rtrl.realtime.world import World
-from rtrl.training.checkpoint import (
-    CHUNK_FOLDER,
-)
+from rtrl.training.checkpoint import CHUNK_FOLDER
 from rtrl.training.config import check_device
 from rtrl.training.evaluation import EpisodeStats
 from rtrl.training.lifecycle import TwoStageStop, open_run
@@ -147,22 +147,7 @@ class LiveTrainer(LiveLifecycle):
         run_dir: RunDir,
         world: Callable[[Clock], World] | None = None,
     ):
-        if not spec.env.real_time:
-            raise SpecError(
-                "training against a clock is real time by nature: the loop gives the agent "
-                "x = (s, a); drop --no-real-time (the turn-based env E has no clock)"
-            )
-        if spec.agent == "dcac" and not spec.env.random_delays:
-            raise SpecError(
-                "dcac on a clock reads the measured delays of the random-delay observation: "
-                "add --observation-delay and/or --action-transfer (a network link's delays, "
-                "in steps; late steps add to them)"
-            )
-        if spec.train.update_every != 1:
-            raise SpecError(
-                "--update-every paces the turn-based loop; against a clock the learner runs at "
-                "full speed or --max-updates-per-step R"
-            )
+        check_live_spec(spec)
         self.spec, self.live, self.run_dir, self.config = spec, live, run_dir, spec.train
         try:  # before anything is built: a priority that this user may not take
             priority, self.priority_note = resolve(live.rt_priority, wall=live.clock == "wall")
@@ -187,7 +172,11 @@ class LiveTrainer(LiveLifecycle):
                     f"--safe-action needs {int(np.prod(space.shape or ()))} values for "
                     f"{spec.env.id}, got {self.safe_action.size}"
                 )
-        self._make_learner()  # its buffer and board too (shared memory for a process)
+        try:  # its buffer and board too (shared memory for a process)
+            self._make_learner()
+        except (ValueError, ConnectionError) as error:  # the Ray learner's placement
+            self._close_envs()
+            raise SpecError(str(error)) from None
         self.store = BufferStore(run_dir.checkpoint / CHUNK_FOLDER)
         self.logger = MetricsLogger(
             run_dir.metrics, run_dir.tensorboard, [*agent_class.metric_keys, *LIVE_KEYS]
@@ -264,6 +253,7 @@ class LiveTrainer(LiveLifecycle):
             budget=None
             if pace is None
             else (lambda: pace * (self.state.step - start + 1) - self._base_updates),
+            placement=RayPlacement(self.live.ray_address, dict(self.live.learner_resources)),
         )
         self.buffer, self.board = self.learner.buffer, self.learner.board
 
@@ -278,7 +268,8 @@ class LiveTrainer(LiveLifecycle):
             loop.world.close()
         self.world_env.close()
         self.eval_env.close()
-        for shared in (getattr(self, "buffer", None), getattr(self, "board", None)):
+        learner = getattr(self, "learner", None)
+        for shared in (getattr(self, "buffer", None), getattr(self, "board", None), learner):
             close = getattr(shared, "close", None)  # shared memory: unlinked here
             if close is not None:
                 close()
@@ -348,6 +339,8 @@ class LiveTrainer(LiveLifecycle):
         folder = next_folder(self.run_dir.root)
         self.telemetry = Telemetry(folder)
         self.progress = Progress(self.config.steps, self.config.progress, start=state.step)
+        if hasattr(self.learner, "notify"):  # a Ray learner's notes: lost, taken over
+            self.learner.notify = self.progress.message
         if state.step:
             self.progress.message(f"resuming from step {state.step} (a new episode; not bit-exact)")
         for note in (self.learner_note, self.priority_note):

@@ -21,6 +21,7 @@ from gymnasium import spaces
 from rtrl.realtime.loop import LateRule
 from rtrl.realtime.staggered import Workers, check_workers
 from rtrl.training.run_dir import RunDirError
+from rtrl.training.spec import SpecError
 
 #: The clock settings of a run trained against a clock, beside config.json.
 LIVE_FILE = "realtime.json"
@@ -31,6 +32,9 @@ LIVE_KEYS = (
     "live/updates",
     "live/updates_per_s",
     "live/version",
+    "live/time_snapshot_behind",
+    "live/time_snapshot_age_s",
+    "live/time_snapshot_age_max_s",
 )
 #: The replay buffer's columns beyond a transition: RTAC's late rows (``chosen``) and the
 #: world's steps each transition spans (``ticks``: the losses weigh only 1).
@@ -72,10 +76,17 @@ class LiveConfig:
     max_updates_per_step: float | None = None
     """Wall clock: at most this many updates per loop step on average, i.e. after ``n`` loop
     steps at most ``ceil(R * (n - start_training + 1))`` updates (None: full speed)."""
-    learner: Literal["thread", "process"] | None = None
+    learner: Literal["thread", "process", "ray"] | None = None
     """Where the wall clock's learner runs: process (the default: beside the loop, not
-    sharing its interpreter) or thread. The virtual clock's updates run in the loop's
+    sharing its interpreter), thread, or ray (an actor on a node of a Ray cluster,
+    :mod:`rtrl.realtime.ray_learner`). The virtual clock's updates run in the loop's
     thread. Not part of the run's identity: a resume may change it."""
+    ray_address: str | None = None
+    """``--learner ray``: the cluster's address (None: ``RAY_ADDRESS``, else a Ray instance
+    on this machine). Not part of the run's identity."""
+    learner_resources: tuple[tuple[str, float], ...] = ()
+    """``--learner ray``: the resources the learner's actor asks for, e.g.
+    ``(("GPU", 1.0),)`` (none: one CPU anywhere). Not part of the run's identity."""
     rt_priority: int | Literal["auto", "off"] = "auto"
     """Wall clock: the loop's thread under ``SCHED_FIFO`` at this priority while an episode
     runs (:mod:`rtrl.realtime.priority`); ``auto``: 10 where allowed, else the normal
@@ -118,19 +129,15 @@ class LiveConfig:
                     "--inference-workers apply the newest finished one: use repeat or safe"
                 )
         if self.inference_processes and (
-            self.inference_workers is None or self.clock != "wall" or self.learner == "thread"
+            self.inference_workers is None
+            or self.clock != "wall"
+            or self.learner in ("thread", "ray")
         ):
             raise ValueError(
                 "--inference-processes needs --inference-workers on the wall clock, with the "
                 "process learner (whose shared snapshots the workers read)"
             )
-        if self.learner not in (None, "thread", "process"):
-            raise ValueError(f"--learner must be thread or process, got {self.learner!r}")
-        if self.learner == "process" and self.clock == "virtual":
-            raise ValueError(
-                "--learner process needs --clock wall: on the virtual clock the updates run "
-                "in the loop's thread, after each step (deterministic)"
-            )
+        self._check_learner()
         priority = self.rt_priority
         if priority not in ("auto", "off") and not (
             isinstance(priority, int) and not isinstance(priority, bool) and 1 <= priority <= 99
@@ -148,8 +155,24 @@ class LiveConfig:
             if not (math.isfinite(cap) and cap > 0):
                 raise ValueError(f"--max-updates-per-step must be > 0, got {cap}")
 
+    def _check_learner(self) -> None:
+        if self.learner not in (None, "thread", "process", "ray"):
+            raise ValueError(f"--learner must be thread, process or ray, got {self.learner!r}")
+        if self.learner in ("process", "ray") and self.clock == "virtual":
+            raise ValueError(
+                f"--learner {self.learner} needs --clock wall: on the virtual clock the "
+                "updates run in the loop's thread, after each step (deterministic)"
+            )
+        if self.learner != "ray" and (self.ray_address is not None or self.learner_resources):
+            raise ValueError("--ray-address and --learner-resources place --learner ray")
+        for name, amount in self.learner_resources:
+            if not (isinstance(name, str) and name and math.isfinite(amount) and amount > 0):
+                raise ValueError(
+                    f"--learner-resources takes NAME=AMOUNT with AMOUNT > 0, got {name}={amount}"
+                )
+
     @property
-    def learner_kind(self) -> Literal["thread", "process"]:
+    def learner_kind(self) -> Literal["thread", "process", "ray"]:
         """The learner, its default filled in."""
         return self.learner or ("process" if self.clock == "wall" else "thread")
 
@@ -164,6 +187,7 @@ class LiveConfig:
         data["learner"] = self.learner_kind
         if self.safe_action is not None:
             data["safe_action"] = list(self.safe_action)
+        data["learner_resources"] = [list(pair) for pair in self.learner_resources]
         return data
 
     @classmethod
@@ -171,6 +195,9 @@ class LiveConfig:
         data = dict(data)
         if data.get("safe_action") is not None:
             data["safe_action"] = tuple(float(a) for a in data["safe_action"])
+        data["learner_resources"] = tuple(
+            (str(name), float(amount)) for name, amount in data.get("learner_resources", ())
+        )
         return cls(**data)
 
 
@@ -186,6 +213,30 @@ def buffer_extras(
     if isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1:
         extras["decision_obs"] = (observation_space.shape, np.float32)
     return extras
+
+
+def check_live_spec(spec: Any) -> None:
+    """Refuse a run spec that cannot train against a clock (one line, naming the flag).
+
+    Raises:
+        SpecError: the turn-based env, dcac without delays, or ``--update-every``.
+    """
+    if not spec.env.real_time:
+        raise SpecError(
+            "training against a clock is real time by nature: the loop gives the agent "
+            "x = (s, a); drop --no-real-time (the turn-based env E has no clock)"
+        )
+    if spec.agent == "dcac" and not spec.env.random_delays:
+        raise SpecError(
+            "dcac on a clock reads the measured delays of the random-delay observation: "
+            "add --observation-delay and/or --action-transfer (a network link's delays, "
+            "in steps; late steps add to them)"
+        )
+    if spec.train.update_every != 1:
+        raise SpecError(
+            "--update-every paces the turn-based loop; against a clock the learner runs at "
+            "full speed or --max-updates-per-step R"
+        )
 
 
 def read_live_config(folder: Path) -> LiveConfig | None:

@@ -43,7 +43,9 @@ from rtrl.training.lifecycle import (
 from rtrl.training.run_dir import RunDirError
 
 #: Clock settings that say where a run computes, not what it learns: a resume may change them.
-PLACEMENT = ("learner", "rt_priority", "inference_processes")
+PLACEMENT = (
+    "learner", "ray_address", "learner_resources", "rt_priority", "inference_processes"
+)  # fmt: skip
 
 
 class LiveLifecycle:
@@ -214,6 +216,9 @@ class LiveLifecycle:
         self.state.episode = episode + 1
         self._window.returns.append(ret)
         self._window.lengths.append(length)
+        between = getattr(self.learner, "between_episodes", None)
+        if between is not None:  # a lost Ray learner's successor gets the buffer here
+            between()
         if self._due["eval"]:
             self._evaluate()
         if self._due["checkpoint"]:
@@ -244,6 +249,7 @@ class LiveLifecycle:
         updates = self._updates()
         self._check_losses()
         sums, count = self.learner.take_metrics()
+        staleness: dict[str, float] = getattr(self.learner, "take_staleness", dict)()  # Ray
         state.elapsed += now - since
         row = train_row(
             state.step,
@@ -257,6 +263,7 @@ class LiveLifecycle:
             updates=updates,
             updates_per_s=(updates - since_updates) / max(now - since, 1e-9),
             version=self.board.latest.version,
+            **{f"time_{key}": value for key, value in staleness.items()},
         )
         self.logger.log(row)
         self._window = EpisodeStats([], [])

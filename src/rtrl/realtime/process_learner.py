@@ -13,7 +13,7 @@ through a pipe, and the agent's whole state when asked (:meth:`~ProcessLearner.s
 checkpoints) or stopped. ``stop`` joins with a timeout, then terminates, then kills; the
 child ends with its parent, unlinking the shared blocks.
 
-:func:`make_learner` builds either kind with its buffer and board (or falls back, noted).
+:func:`~rtrl.realtime.learners.make_learner` builds each kind with its buffer and board.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any, NamedTuple
 
-from rtrl.buffers import InsufficientMemoryError, ReplayBuffer, SharedReplayBuffer
+from rtrl.buffers import SharedReplayBuffer
 from rtrl.envs.seeding import derive_seed
-from rtrl.realtime.learner import STOP_TIMEOUT_S, Learner, Snapshot, SnapshotBoard
+from rtrl.realtime.learner import STOP_TIMEOUT_S
 from rtrl.realtime.learner_child import Job, serve, thread_variables
 from rtrl.realtime.shared_board import SharedSnapshotBoard
 
@@ -316,75 +316,6 @@ def numpy_policy_problem(agent: Any) -> str | None:
     except (ValueError, AttributeError, NotImplementedError) as error:
         return str(error)
     return None
-
-
-def make_learner(
-    kind: str,
-    agent: Any,
-    new_buffer: Callable[[type[ReplayBuffer]], ReplayBuffer],
-    first: Snapshot,
-    batch_size: int,
-    start_training: int,
-    *,
-    publish_every: int = 1,
-    seed: int = 0,
-    budget: Callable[[], float] | None = None,
-) -> tuple[Learner | ProcessLearner, str | None]:
-    """A learner of ``kind`` with its buffer and board (``learner.buffer``, ``.board``).
-
-    ``"process"`` gives a :class:`ProcessLearner` on a shared buffer and board; where it
-    cannot run (an agent without a numpy policy, /dev/shm missing or too small for the
-    buffer) the thread learner instead, with one line saying why. ``"thread"`` gives a
-    :class:`~rtrl.realtime.learner.Learner` on a ``ReplayBuffer`` and a ``SnapshotBoard``.
-
-    Args:
-        kind: ``"thread"`` or ``"process"``.
-        agent: the agent to train.
-        new_buffer: makes the buffer, given its class (``SharedReplayBuffer`` or
-            ``ReplayBuffer``): ``lambda cls: cls(obs_space, act_space, capacity, ...)``.
-        first: the first snapshot, ``Snapshot(version, agent.numpy_policy(seed=...))``.
-        batch_size, start_training, publish_every, budget: as for ``Learner``.
-        seed: the run seed: snapshot ``v`` of the process learner draws its noise with
-            ``derive_seed(seed, "snapshot", v)``; the thread learner's seeds derive from
-            ``derive_seed(seed, "snapshot")`` and its update count, as before.
-
-    Returns:
-        ``(learner, note)``: the note is None unless the thread learner replaced the
-        process learner.
-    """
-    if kind not in ("thread", "process"):
-        raise ValueError(f"kind must be 'thread' or 'process', got {kind!r}")
-    note = None
-    if kind == "process":
-        shared = numpy_policy_problem(agent) or _shared(new_buffer, first, seed)
-        if not isinstance(shared, str):
-            learner = ProcessLearner(
-                agent, *shared, batch_size, start_training, publish_every, seed, budget
-            )
-            return learner, None
-        note = f"a learner thread, not a process: {shared}"
-    buffer = new_buffer(ReplayBuffer)  # a memory error here is not one of /dev/shm's
-    board = SnapshotBoard(first.policy, first.version)
-    args = (batch_size, start_training, publish_every, derive_seed(seed, "snapshot"), budget)
-    return Learner(agent, buffer, board, *args), note
-
-
-def _shared(
-    new_buffer: Callable[[type[ReplayBuffer]], ReplayBuffer], first: Snapshot, seed: int
-) -> tuple[SharedReplayBuffer, SharedSnapshotBoard] | str:
-    """The shared buffer and board, or why /dev/shm cannot hold them (too small, missing)."""
-    try:
-        buffer = new_buffer(SharedReplayBuffer)
-    except (InsufficientMemoryError, OSError) as error:
-        return str(error)
-    try:
-        board = SharedSnapshotBoard(first.policy, first.version, seed)
-    except OSError as error:
-        assert isinstance(buffer, SharedReplayBuffer)
-        buffer.close()
-        return str(error)
-    assert isinstance(buffer, SharedReplayBuffer)
-    return buffer, board
 
 
 def _end(process: Any) -> bool:
