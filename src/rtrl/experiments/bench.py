@@ -25,7 +25,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -47,6 +46,7 @@ from rtrl.experiments.bench_timing import (
     random_batch,
     update_call,
 )
+from rtrl.experiments.cpu_info import describe_cpu
 from rtrl.nn.runtime import keep_freed_memory
 from rtrl.training import TrainConfig
 from rtrl.training.config import check_device, check_device_name
@@ -342,7 +342,7 @@ def format_table(
         f"{config.start_training} warm-up steps; rtrl on {config.device}; "
         f"torch {torch.__version__}, "
         f"{threads} threads, {os.cpu_count()} cores "
-        f"({platform.processor() or platform.machine()}); fp32 matmul peak "
+        f"({describe_cpu()}); fp32 matmul peak "
         f"{peak_gflops:.0f} GFLOP/s; load average before the bench {load:.2f}"
     )
     columns = [
