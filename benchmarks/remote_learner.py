@@ -68,6 +68,7 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env["RAY_AUTH_MODE"] = "disabled"  # the test cluster has no token
     nodes = cluster()
     try:
         ray_flags = ["--learner", "ray", "--ray-address", nodes.address]

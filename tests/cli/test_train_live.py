@@ -90,6 +90,8 @@ def test_a_live_folder_needs_its_clock_flags_and_a_turn_based_one_refuses_them(
         (["--clock", "virtual", "--dt", "0.05", "--max-updates-per-step", "2"], "wall clock"),
         (["--clock", "virtual", "--dt", "0.05", "--safe-action", "0", "0"], "needs 1 values"),
         (["--clock", "wall", "--dt", "0.05", "--updates-per-step", "2"], "--max-updates-per"),
+        (["--clock", "virtual", "--dt", "0.05", "--learner", "ray"], "--learner ray needs --clock"),
+        (["--clock", "wall", "--dt", "0.05", "--ray-address", "h:1"], "place --learner ray"),
     ],
 )
 def test_bad_clock_flags_are_one_line(tmp_path: Path, flags: list[str], message: str) -> None:
@@ -143,3 +145,29 @@ def test_a_failing_world_exits_1_with_one_line_and_keeps_a_checkpoint(
     ]
     assert load_run_agent(out).step == 58
     assert json.loads((out / "realtime" / "0" / "summary.json").read_text())["steps"] == 58
+
+
+def test_a_resume_may_move_the_learner_and_its_placement_goes_with_it(tmp_path: Path) -> None:
+    import argparse
+
+    from rtrl.cli.train_clock import resumed_live_config
+    from rtrl.realtime.live_config import LiveConfig
+
+    gpu = (("gpu", 1.0),)
+    stored = LiveConfig(dt=0.05, learner="ray", ray_address="h:1", learner_resources=gpu)
+    (tmp_path / "realtime.json").write_text(json.dumps(stored.to_dict()))
+
+    def resume(**given: object) -> LiveConfig:
+        names = ("learner", "ray_address", "learner_resources", "rt_priority")
+        flags = {name: given.get(name) for name in (*names, "inference_processes")}
+        args = argparse.Namespace(resume=tmp_path, **flags)
+        return resumed_live_config(args, [name for name in names if name in given])
+
+    moved = resume(learner="process")  # the Ray placement goes with the Ray learner
+    assert (moved.learner, moved.ray_address, moved.learner_resources) == ("process", None, ())
+    readdressed = resume(ray_address="h:2")  # the learner and its resources stay
+    assert (readdressed.learner, readdressed.ray_address) == ("ray", "h:2")
+    assert readdressed.learner_resources == gpu
+    replaced = resume(learner="ray", learner_resources=(("GPU", 2.0),))
+    assert (replaced.ray_address, replaced.learner_resources) == (None, (("GPU", 2.0),))
+    assert resume().to_dict() == stored.to_dict()

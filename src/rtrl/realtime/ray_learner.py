@@ -26,6 +26,7 @@ Updates made by a lost actor after the last sync still count in :attr:`RayLearne
 
 from __future__ import annotations
 
+import contextlib
 import math
 import pickle
 import sys
@@ -251,9 +252,11 @@ class RayLearner:
         self.check()
 
     def close(self) -> None:
-        """Stop, and leave the Ray instance if this learner joined it."""
+        """Stop (its error was raised by ``stop`` or ``check`` before, if any), and leave the
+        Ray instance if this learner joined it."""
         if self._thread is not None:
-            self.stop()
+            with contextlib.suppress(RuntimeError):
+                self.stop()
         if self._owner:
             self._owner = False
             self._ray.shutdown()
