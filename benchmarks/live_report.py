@@ -8,7 +8,7 @@ learner's updates/s and updates per loop step (from ``realtime/<n>/summary.json`
 mean and the 95 % t-interval of the final return. The figure plots each group's mean
 eval curve with its per-seed curves.
 
-    python benchmarks/live_report.py OUT.md OUT.png NAME=RUN_DIR,RUN_DIR,... [NAME=...]
+    python benchmarks/live_report.py [--title=TEXT] OUT.md OUT.png NAME=RUN_DIR,... [NAME=...]
 """
 
 from __future__ import annotations
@@ -74,7 +74,11 @@ def interval(values: list[float]) -> tuple[float, float]:
 
 
 def main() -> None:
-    md, png, *groups = sys.argv[1:]
+    args = sys.argv[1:]
+    title = "RTAC on Pendulum-v1: training while acting vs turn-based"
+    if args and args[0].startswith("--title="):
+        title = args.pop(0).split("=", 1)[1]
+    md, png, *groups = args
     results: dict[str, list[dict[str, Any]]] = {}
     for group in groups:
         name, runs = group.split("=", 1)
@@ -125,7 +129,7 @@ def main() -> None:
         ax.plot(steps, mean, color=color, linewidth=2, label=f"{name} ({len(runs)} seeds)")
     ax.set_xlabel("env steps (loop steps for live runs)")
     ax.set_ylabel("eval return")
-    ax.set_title("RTAC on Pendulum-v1: training while acting vs turn-based")
+    ax.set_title(title)
     ax.legend()
     fig.tight_layout()
     fig.savefig(png, dpi=100)

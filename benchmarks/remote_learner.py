@@ -92,7 +92,8 @@ def main() -> None:
         for label, prefix in (("learner on the gpu node (Ray)", "ray"), ("process learner", "proc"))
     ]
     md, png = args.out / "remote-learner.md", args.out / "remote-learner.png"
-    report = [sys.executable, str(ROOT / "benchmarks/live_report.py"), str(md), str(png)]
+    title = "--title=RTAC on Pendulum-v1 at 50 ms: the learner on another node vs a process"
+    report = [sys.executable, str(ROOT / "benchmarks/live_report.py"), title, str(md), str(png)]
     subprocess.run([*report, *groups], check=True)
     lines = ["", "| Ray run | snapshot age median s | largest s | versions behind, mean |"]
     lines.append("|---|---|---|---|")

@@ -23,6 +23,7 @@ from rtrl.agents import RTAC, RTACConfig
 from rtrl.buffers import ReplayBuffer
 from rtrl.cli.train_clock import _resources
 from rtrl.envs import EnvConfig, make_env
+from rtrl.realtime import ray_learner as ray_learner_module
 from rtrl.realtime.learner import Snapshot
 from rtrl.realtime.learners import make_learner
 from rtrl.realtime.live_config import LiveConfig
@@ -177,7 +178,10 @@ def test_the_tee_buffer_queues_each_transition_once_and_resends_the_buffer_exact
 def local_ray():
     ray = pytest.importorskip("ray")
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # FailingRTAC
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    ray.init(  # a new instance, even beside a running cluster
+        address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+        logging_level="ERROR",
+    )  # fmt: skip
     yield ray
     ray.shutdown()
 
@@ -199,7 +203,9 @@ def ray_learner(agent, env, steps=200, budget=None, placement=None):
     return learner
 
 
-def test_a_ray_learner_trains_syncs_and_replaces_a_lost_actor_from_the_last_sync(local_ray):
+def test_a_ray_learner_trains_syncs_and_replaces_a_lost_actor_from_the_last_sync(
+    local_ray, monkeypatch
+):
     env = pendulum()
     agent = RTAC.from_env(TINY, env, seed=0)
     allowed = [20.0]
@@ -243,6 +249,15 @@ def test_a_ray_learner_trains_syncs_and_replaces_a_lost_actor_from_the_last_sync
         allowed[0] = 35.0
         wait_until(lambda: learner.updates == 35, check=learner.check)
         assert learner.board.latest.version == 35
+        point = learner.sync_agent()
+        assert point == (35, 35)
+
+        monkeypatch.setattr(ray_learner_module, "STALE_S", 0.1)
+        learner._stop.set()  # the link goes silent, as a node cut off the network does
+        learner._thread.join()
+        time.sleep(0.2)
+        assert learner.sync_agent() is point  # no wait: the last sync's agent stays
+        assert "no reply from the learner" in learner.notes[-1]
     finally:
         learner.stop()
     assert not learner.running

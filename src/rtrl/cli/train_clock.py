@@ -28,7 +28,7 @@ def add_learner_flags(group: Any) -> None:
         default=None,
         metavar="ADDR",
         help="--learner ray: the Ray cluster to join, e.g. 10.0.0.2:6379 "
-        "[default: $RAY_ADDRESS, else a Ray instance on this machine]",
+        "[default: $RAY_ADDRESS, else the cluster ray start runs here, else a new local one]",
     )
     group.add_argument(
         "--learner-resources",

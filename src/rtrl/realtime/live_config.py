@@ -82,8 +82,9 @@ class LiveConfig:
     :mod:`rtrl.realtime.ray_learner`). The virtual clock's updates run in the loop's
     thread. Not part of the run's identity: a resume may change it."""
     ray_address: str | None = None
-    """``--learner ray``: the cluster's address (None: ``RAY_ADDRESS``, else a Ray instance
-    on this machine). Not part of the run's identity."""
+    """``--learner ray``: the cluster's address (None: ``RAY_ADDRESS``, else the cluster
+    ``ray start`` runs on this machine, else a new local instance). Not part of the run's
+    identity."""
     learner_resources: tuple[tuple[str, float], ...] = ()
     """``--learner ray``: the resources the learner's actor asks for, e.g.
     ``(("GPU", 1.0),)`` (none: one CPU anywhere). Not part of the run's identity."""

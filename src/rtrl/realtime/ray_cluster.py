@@ -11,7 +11,8 @@ class RayPlacement(NamedTuple):
     """Where the learner runs: the cluster and the resources its actor asks for."""
 
     address: str | None
-    """``ray.init``'s address (None: ``RAY_ADDRESS``, else a Ray instance on this machine)."""
+    """``ray.init``'s address (None: ``RAY_ADDRESS``, else the cluster ``ray start`` runs on
+    this machine, else a new Ray instance here)."""
     resources: Mapping[str, float]
     """e.g. ``{"GPU": 1}`` or ``{"gpu_box": 1}``; ``CPU`` and ``GPU`` are Ray's own."""
 

@@ -46,10 +46,13 @@ from rtrl.realtime.ray_actor import LearnerActor, Reply, Row, Settings
 from rtrl.realtime.ray_cluster import RayPlacement, join, one_line
 from rtrl.realtime.tee_buffer import RESEND_ROWS, TeeBuffer
 
-#: Seconds between two exchanges with the actor (a reply that takes longer delays the next).
-PERIOD_S = 0.02
+#: The most seconds between two exchanges with the actor; while the loop stores steps, one
+#: exchange follows each stored step (a reply that takes longer delays the next).
+PERIOD_S = 0.1
 #: Seconds one wait for a reply lasts before the link thread looks at its stop flag.
 WAIT_S = 0.2
+#: Seconds without a reply after which a checkpoint does not wait for the actor's state.
+STALE_S = 5.0
 #: Seconds without a first reply after which a note says the actor is not placed yet.
 PLACEMENT_NOTE_S = 15.0
 
@@ -99,7 +102,7 @@ class RayLearner:
         self._policy_args = (first.metadata, first.action_bounds)
         self._updates, self._synced = 0, SyncPoint(0, board.latest.version)
         self._sums: dict[str, float] = {}
-        self._count, self._lost = 0, 0
+        self._count, self._lost, self._starts = 0, 0, 0
         self._lock = threading.Lock()  # the metric sums and the staleness samples
         self._staleness: list[tuple[int, float]] = []
         self._installed: tuple[float, float] | None = None  # a snapshot's arrival, age then
@@ -108,7 +111,7 @@ class RayLearner:
         self._actor: Any = None
         self._connected = False  # the actor has replied once
         self._ever_connected = False  # an actor of this learner has
-        self._created_at = 0.0
+        self._created_at = self._replied_at = 0.0
         self._resend: list[Row] | None = None
         self._chunks: deque[list[Row]] = deque()
         self._want_resend = False
@@ -201,11 +204,16 @@ class RayLearner:
 
     def sync_agent(self, timeout: float = 60.0) -> SyncPoint:
         """Load the actor's agent state into :attr:`agent` (for a checkpoint); returns the
-        updates and the version it had then. Without a connected actor, or when it sends
-        nothing within ``timeout`` seconds (said once), the agent and the point of the last
-        sync stay."""
+        updates and the version it had then. Without a connected actor, when it has not
+        replied for ``STALE_S`` seconds, or sends nothing within ``timeout`` seconds (both
+        noted), the agent and the point of the last sync stay."""
         actor = self._actor
         if actor is None or not self._connected:
+            return self._synced
+        silent = time.monotonic() - self._replied_at
+        if silent > STALE_S:  # a node cut off: the episode end must not wait for it
+            self._note(f"no reply from the learner for {silent:.0f} s: the checkpoint keeps "
+                       "the agent of the last sync")  # fmt: skip
             return self._synced
         from ray.exceptions import GetTimeoutError, RayError, RayTaskError
 
@@ -275,13 +283,14 @@ class RayLearner:
             if actor is None:
                 self._stop.wait(PERIOD_S)
                 continue
+            self.buffer.stored.clear()  # before taking: an add after it wakes the next round
             rows = self._chunks.popleft() if self._chunks else self.buffer.take_pending()
             ref = actor.exchange.remote(rows, self._allowed(), self.board.latest.version)
             reply = self._await(actor, ref)
             if reply is not None:
                 self._take(reply)
             if not self._chunks:
-                self._stop.wait(PERIOD_S)
+                self.buffer.stored.wait(PERIOD_S)  # the next stored step, or a while
 
     def _open(self, rows: list[Row]) -> None:
         """A new actor from the agent of the last sync, with ``rows`` to be sent first."""
@@ -292,10 +301,10 @@ class RayLearner:
             "resources": resources,
             "max_restarts": 0,
         }
-        starts = self._lost + 1
+        self._starts += 1
         settings = Settings(
             self.batch_size, self.start_training, self.publish_every,
-            derive_seed(self.seed, "ray-learner", starts), self._threads,
+            derive_seed(self.seed, "ray-learner", self._starts), self._threads,
         )  # fmt: skip
         version = self.board.latest.version
         self._actor = self._remote.options(**options).remote(
@@ -328,6 +337,7 @@ class RayLearner:
     def _take(self, reply: Reply) -> None:
         if reply.error is not None:
             self._error = reply.error
+        self._replied_at = time.monotonic()
         if not self._connected:
             self._connected = self._ever_connected = True
             if self._lost:

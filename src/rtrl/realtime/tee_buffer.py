@@ -8,6 +8,7 @@ which the link thread takes (:meth:`TeeBuffer.take_pending`) and sends on.
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from collections.abc import Mapping
 from typing import Any
@@ -30,6 +31,9 @@ class TeeBuffer(ReplayBuffer):
         extras = dict(kwargs.get("extras") or {})
         self.args = BufferArgs(observation_space, action_space, capacity, extras)
         self.pending: deque[Row] = deque()
+        self.stored = threading.Event()
+        """Set by each ``add``: the link thread exchanges right after the loop stores a
+        step, so that its work falls early in the step, away from the next boundary."""
 
     def add(
         self,
@@ -53,6 +57,7 @@ class TeeBuffer(ReplayBuffer):
                 {name: np.array(value) for name, value in (extras or {}).items()},
             )
         )
+        self.stored.set()
 
     def take_pending(self, limit: int = RESEND_ROWS) -> list[Row]:
         """Up to ``limit`` queued transitions, oldest first (``popleft`` is atomic)."""
