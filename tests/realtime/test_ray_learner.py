@@ -112,6 +112,22 @@ def test_the_actor_trains_from_the_rows_within_its_budget_and_publishes_copies()
         actor.stop()
 
 
+def test_the_actor_keeps_the_budget_it_was_made_with_until_its_first_exchange():
+    env = pendulum()
+    args = BufferArgs(env.observation_space, env.action_space, 1000, EXTRAS)
+    agent = RTAC.from_env(TINY, env, seed=0)
+    actor = LearnerActor(agent, args, Settings(32, 50, 1, 7, 1), 3, 10, allowed=10)
+    try:
+        fill(actor.buffer, env, 100)  # enough to train, with no exchange yet
+        time.sleep(0.3)
+        assert actor.updates == 10  # a successor under --max-updates-per-step waits
+        actor.exchange([], 12, 3)
+        wait_until(lambda: actor.updates == 12)
+        assert actor.version == 5
+    finally:
+        actor.stop()
+
+
 class FailingRTAC(RTAC):
     """RTAC whose third update raises."""
 

@@ -80,10 +80,17 @@ class LearnerActor:
         settings: batch size, start of training, snapshot period, seed, threads.
         version: the snapshot version to continue from.
         updates: the updates done before (a restarted learner continues the count).
+        allowed: the updates allowed in all until the first exchange says otherwise.
     """
 
     def __init__(
-        self, agent: Any, buffer: BufferArgs, settings: Settings, version: int, updates: int
+        self,
+        agent: Any,
+        buffer: BufferArgs,
+        settings: Settings,
+        version: int,
+        updates: int,
+        allowed: float = math.inf,
     ) -> None:
         import torch
 
@@ -97,7 +104,7 @@ class LearnerActor:
             seed=settings.seed,
             extras=buffer.extras,
         )
-        self.version, self.updates, self.allowed = version, updates, math.inf
+        self.version, self.updates, self.allowed = version, updates, allowed
         self._latest: tuple[int, list[np.ndarray], float] | None = None
         self._lock = threading.Lock()  # one update and its snapshot; state() between two
         self._metrics_lock = threading.Lock()

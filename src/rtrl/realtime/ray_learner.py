@@ -308,7 +308,7 @@ class RayLearner:
         )  # fmt: skip
         version = self.board.latest.version
         self._actor = self._remote.options(**options).remote(
-            self.agent, self.buffer.args, settings, version, self._updates
+            self.agent, self.buffer.args, settings, version, self._updates, self._allowed()
         )
         self._connected, self._created_at = False, time.monotonic()
         self._chunks = deque(rows[i : i + RESEND_ROWS] for i in range(0, len(rows), RESEND_ROWS))
@@ -351,7 +351,6 @@ class RayLearner:
             if self._installed is not None:  # the acting snapshot came from an actor
                 since, age = self._installed
                 self._staleness.append((reply.version - current.version, now - since + age))
-        self._updates = max(self._updates, reply.updates)
         if reply.layers is not None:
             layers = list(zip(reply.layers[::2], reply.layers[1::2], strict=True))
             metadata, bounds = self._policy_args
@@ -359,6 +358,7 @@ class RayLearner:
             policy = NumpyPolicy(layers, seed=seed, metadata=metadata, action_bounds=bounds)
             self.board.latest = Snapshot(reply.version, policy)  # one atomic assignment
             self._installed = (now, reply.snapshot_age_s)
+        self._updates = max(self._updates, reply.updates)  # last: its snapshot is in
 
     def _lose(self, actor: Any, error: BaseException) -> None:
         """Forget ``actor``; say so unless it never replied after an earlier loss (Ray may
