@@ -240,7 +240,10 @@ def test_a_ray_learner_trains_syncs_and_replaces_a_lost_actor_from_the_last_sync
         sums, count = learner.take_metrics()
         assert count == 20
         assert all(np.isfinite(list(sums.values())))
-        assert learner.take_staleness()["snapshot_behind"] >= 0
+        stale: dict = {}  # sampled at each reply once a snapshot came: the next one
+        wait_until(lambda: stale.update(learner.take_staleness()) or stale, check=learner.check)
+        assert stale["snapshot_behind"] >= 0
+        assert 0 < stale["snapshot_age_s"] <= stale["snapshot_age_max_s"] < 30
 
         allowed[0] = 30.0  # ten more, then the actor is killed: they are lost with it
         wait_until(lambda: learner.updates == 30, check=learner.check)

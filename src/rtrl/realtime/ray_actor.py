@@ -60,6 +60,7 @@ class Reply(NamedTuple):
 
     updates: int
     version: int
+    """Of the newest snapshot (the starting version before the first)."""
     layers: list[np.ndarray] | None
     """The newest snapshot's arrays (weight, bias, ...), or None if not newer than asked."""
     snapshot_age_s: float
@@ -123,16 +124,17 @@ class LearnerActor:
             obs, action, reward, next_obs, terminated, truncated, extras = row
             self.buffer.add(obs, action, reward, next_obs, terminated, truncated, extras=extras)
         self.allowed = allowed
+        updates = self.updates  # first: the sums below hold at least these updates' metrics
+        latest = self._latest
         with self._metrics_lock:
             sums, count = self._sums, self._count
             self._sums, self._count = {}, 0
-        latest = self._latest
-        layers, age = None, 0.0
-        if latest is not None:
-            age = time.monotonic() - latest[2]
+        version, layers, age = self.version, None, 0.0
+        if latest is not None:  # the snapshot's own version, whatever came since
+            version, age = latest[0], time.monotonic() - latest[2]
             if latest[0] > known:
                 layers = latest[1]
-        return Reply(self.updates, self.version, layers, age, sums, count, self._error)
+        return Reply(updates, version, layers, age, sums, count, self._error)
 
     def state(self) -> bytes:
         """The pickled ``(agent.state_dict(), updates, version)``, taken between two updates."""
@@ -166,13 +168,13 @@ class LearnerActor:
         with self._lock:
             batch = sample_batch(self.agent, self.buffer, self.settings.batch_size)
             metrics = {key: float(value) for key, value in self.agent.update(batch).items()}
-            self.updates += 1
-            if self.updates % self.settings.publish_every == 0:
-                self.version += 1
+            if (self.updates + 1) % self.settings.publish_every == 0:
                 layers = self.agent.numpy_policy().layers  # views of the live parameters
                 arrays = [np.array(array, copy=True) for layer in layers for array in layer]
-                self._latest = (self.version, arrays, time.monotonic())
-        with self._metrics_lock:
-            for key, value in metrics.items():
-                self._sums[key] = self._sums.get(key, 0.0) + value
-            self._count += 1
+                self._latest = (self.version + 1, arrays, time.monotonic())
+                self.version += 1
+            with self._metrics_lock:
+                for key, value in metrics.items():
+                    self._sums[key] = self._sums.get(key, 0.0) + value
+                self._count += 1
+            self.updates += 1  # last: a reply's count comes with its metrics and snapshot
