@@ -381,6 +381,7 @@ class RayLearner:
         state, updates, version = pickle.loads(reply)
         self.agent.load_state_dict(state)
         self._synced = SyncPoint(updates, version)
+        self._updates = max(self._updates, updates)  # those since the last exchange too
 
     def _note(self, text: str) -> None:
         self.notes.append(text)
