@@ -5,7 +5,8 @@ the same command resumes the run.
 
 The cluster is Ray's test cluster on this machine: a "robot" node (the head, where this
 process acts) and a "gpu" node (custom resources stand in for the machines). Slow: about
-a minute and a half (the nodes, two actor processes that import torch, 60 s of acting).
+a minute and three quarters (the nodes, actor processes that import torch, 80 s of
+acting).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tests.realtime.test_live import spec
 
 ray = pytest.importorskip("ray")
 
-DT, STEPS = 0.02, 3000  # 60 s of acting, 100-step episodes
+DT, STEPS = 0.02, 4000  # 80 s of acting, 100-step episodes
 GPU = (("gpu", 1.0),)
 HEALTH_CHECKS = {"health_check_period_ms": 1000, "health_check_failure_threshold": 3}
 
@@ -96,7 +97,7 @@ def test_a_lost_learner_node_never_stalls_the_loop_and_a_new_one_continues(tmp_p
             result = train_live(spec(tmp_path, **train), config)
         killer.join(timeout=30)
         assert killer.error is None, killer.error
-        assert killer.joined_at is not None
+        assert killer.joined_at is not None, (killer.killed_at, capfd.readouterr().err)
         final = load_state(latest_checkpoint(run / "checkpoint"))
         with deadline(300):  # the same command resumes: a new actor, from the checkpoint
             longer = train_live(spec(tmp_path, **{**train, "steps": STEPS + 200}), config)
@@ -118,20 +119,20 @@ def test_a_lost_learner_node_never_stalls_the_loop_and_a_new_one_continues(tmp_p
     assert len(lost) == 1, err  # said once
     assert len(took) == 1, err
     synced = int(re.search(r"from the agent of update (\d+)", took[0]).group(1))
-    assert 0 < synced <= killer.killed_at[1] + 50  # the last checkpoint's agent, not scratch
+    assert 0 < synced <= killer.killed_at[1] + 50, (synced, killer.killed_at)  # not scratch
 
     steps = list(csv.DictReader((result_folder(run) / "steps.csv").open()))
     assert len(steps) == STEPS
     periods = [float(r["period"]) for r in steps if r["period"] != "nan"]
-    assert max(periods) < 0.5, max(periods)  # never stalled, the outage included
+    assert max(periods) < 0.5, (max(periods), err)  # never stalled, the outage included
     late = sum(r["on_time"] == "0" for r in steps)
-    assert late / STEPS < 0.02, late
+    assert late / STEPS < 0.02, (late, err)
 
     train_rows = [r for r in csv.DictReader((run / "metrics.csv").open()) if r["phase"] == "train"]
     updates = [int(r["updates"]) for r in train_rows if r["updates"]]
     versions = [int(r["version"]) for r in train_rows if r["version"]]
     assert updates == sorted(updates)
-    assert versions[-1] > versions[len(versions) // 2]  # the successor published, late on
+    assert versions[-1] > versions[len(versions) // 2], versions  # the successor published
     assert any(r["time_snapshot_age_s"] for r in train_rows)
 
     assert final["loop"]["updates"] == result.updates
