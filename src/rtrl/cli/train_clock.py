@@ -118,8 +118,10 @@ PLACEMENT_FLAGS = (
 
 
 def resumed_live_config(args: argparse.Namespace, given: list[str]) -> Any:
-    """The clock settings of the run in ``--resume RUN_DIR``, with ``--learner`` and
-    ``--rt-priority`` applied over them; any other clock flag is refused."""
+    """The clock settings of the run in ``--resume RUN_DIR``, with the placement flags
+    (``--learner`` and its Ray placement, ``--rt-priority``, ``--inference-processes``)
+    applied over them; any other clock flag is refused. A new ``--learner`` drops the
+    stored Ray placement unless ``--ray-address`` / ``--learner-resources`` are given."""
     from rtrl.realtime.live import read_live_config
 
     flag = next((f"--{n.replace('_', '-')}" for n in given if n not in PLACEMENT_FLAGS), None)
