@@ -5,7 +5,7 @@ replay buffer and snapshot board.
 - ``"process"``: :class:`~rtrl.realtime.process_learner.ProcessLearner` on a shared buffer
   and board (the thread learner where /dev/shm or the agent does not allow it, noted);
 - ``"ray"``: :class:`~rtrl.realtime.ray_learner.RayLearner`, an actor on a node of a Ray
-  cluster (placed by resources), fed from a :class:`~rtrl.realtime.ray_learner.TeeBuffer`.
+  cluster (placed by resources), fed from a :class:`~rtrl.realtime.tee_buffer.TeeBuffer`.
 """
 
 from __future__ import annotations

@@ -270,7 +270,7 @@ class LiveTrainer(LiveLifecycle):
         self.eval_env.close()
         learner = getattr(self, "learner", None)
         for shared in (getattr(self, "buffer", None), getattr(self, "board", None), learner):
-            close = getattr(shared, "close", None)  # shared memory: unlinked here
+            close = getattr(shared, "close", None)  # shared memory unlinked, Ray left
             if close is not None:
                 close()
 

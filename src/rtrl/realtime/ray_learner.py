@@ -7,9 +7,10 @@ buffer of record stay here (design: docs/realtime.md, "A learner on another mach
 
 - the loop writes its :class:`TeeBuffer` as any buffer; each ``add`` also queues a copy
   of the transition, and a *link* thread of this process sends the queue to the actor in
-  one :meth:`~rtrl.realtime.ray_actor.LearnerActor.exchange` call every ``PERIOD_S``, with
-  the update budget, and gets back the counts, the metric sums and, when there is one, the
-  newest snapshot's layers, which become the board's newest ``NumpyPolicy``. Nothing the
+  one :meth:`~rtrl.realtime.ray_actor.LearnerActor.exchange` call right after each stored
+  step (at least every ``PERIOD_S``), with the update budget, and gets back the counts,
+  the metric sums and, when there is one, the newest snapshot's layers, which become the
+  board's newest ``NumpyPolicy``. Nothing the
   loop calls waits for the network: the loop reads the board (one reference) and
   :meth:`RayLearner.check` reads what the link thread noted;
 - checkpoints call :meth:`RayLearner.sync_agent`, which loads the actor's agent state
