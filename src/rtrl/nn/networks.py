@@ -15,6 +15,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from rtrl.nn import fused
+
 
 def check_sizes(in_features: int, hidden_sizes: Sequence[int]) -> None:
     """Raise ``ValueError`` unless ``in_features`` and all ``hidden_sizes`` are positive ints."""
@@ -162,12 +164,21 @@ class EnsembleMLP(nn.Module):
             frozen: treat the parameters as constants (gradients flow to ``x`` only), as
                 the SAC actor loss and the RTAC policy loss need.
         """
+        if fused.applies(x):
+            layers = self.affine_layers()
+            weights = [w.detach() if frozen else w for w, _ in layers]
+            biases = [b.detach() if frozen else b for _, b in layers]
+            return fused.ensemble_mlp(x, weights, biases, self.activate_last)
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             x = layer(x, frozen=frozen)
             if i < last or self.activate_last:
                 x = torch.relu(x)
         return x
+
+    def affine_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Every layer as ``(weight (E, in, out), bias (E, 1, out))``, the parameters."""
+        return [(layer.weight, layer.bias) for layer in self.layers]  # type: ignore[misc]
 
     def member_layers(self, index: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Member ``index``'s layers as ``(weight (in, out), bias (out,))`` parameter views."""

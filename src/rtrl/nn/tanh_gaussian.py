@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rtrl.nn import fused
 from rtrl.nn.networks import mlp
 
 LOG_STD_MIN = -20.0
@@ -106,8 +107,13 @@ class TanhGaussianHead(nn.Module):
 
     def forward(self, h: torch.Tensor) -> TanhGaussian:
         """Features ``(B, H)`` → distribution over ``(B, A)`` actions."""
+        return self.distribution(self.linear(h))
+
+    @staticmethod
+    def distribution(out: torch.Tensor) -> TanhGaussian:
+        """The distribution of this layer's output ``(B, 2·A)`` (means, then log-stds)."""
         # .float(): under bf16 autocast the log-probability math stays float32 (a no-op else).
-        mean, log_std = self.linear(h).float().chunk(2, dim=-1)
+        mean, log_std = out.float().chunk(2, dim=-1)
         return TanhGaussian(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
 
     def affine_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -131,6 +137,11 @@ class TanhGaussianPolicy(nn.Module):
 
     def forward(self, x: torch.Tensor) -> TanhGaussian:
         """Observations ``(B, in_features)`` → distribution over ``(B, A)`` actions."""
+        if fused.applies(x):  # trunk and head as one autograd node (an ensemble of one)
+            layers = self.affine_layers()
+            weights = [w.unsqueeze(0) for w, _ in layers]
+            biases = [b.view(1, 1, -1) for _, b in layers]
+            return self.head.distribution(fused.ensemble_mlp(x, weights, biases, False)[0])
         return self.head(self.trunk(x))
 
     def affine_layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
