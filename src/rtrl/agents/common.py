@@ -26,6 +26,7 @@ from rtrl.buffers.batch import Batch, Observation
 from rtrl.envs.make import env_action_space
 from rtrl.envs.seeding import derive_seed
 from rtrl.nn import IdentityNormalizer, NumpyPolicy, PopArt, TanhGaussian, polyak_, target_copy
+from rtrl.nn.adam import FastAdam
 from rtrl.nn.conv import PixelInput
 from rtrl.nn.numpy_policy import ActionBounds
 from rtrl.wrappers.layout import ObservationLayout
@@ -73,9 +74,10 @@ def seeded_init(seed: int) -> Iterator[None]:
 
 
 def make_adam(params: list[nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
-    """Adam with the fused kernel on CPU/CUDA (one kernel for all parameters), else foreach."""
+    """Adam with the fused kernel on CPU/CUDA (one kernel for all parameters, called without
+    torch's per-step Python: :class:`~rtrl.nn.adam.FastAdam`), else foreach."""
     if device.type in ("cpu", "cuda"):
-        return torch.optim.Adam(params, lr=lr, fused=True)
+        return FastAdam(params, lr=lr)
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
