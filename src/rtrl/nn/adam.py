@@ -54,8 +54,8 @@ class FastAdam(torch.optim.Adam):
             self._lists = self._state_lists()
             return loss
         for group, (params, avgs, squares, steps) in zip(self.param_groups, lists, strict=True):
-            grads = [p.grad for p in params]
-            if any(g is None for g in grads):
+            grads = [p.grad for p in params if p.grad is not None]
+            if len(grads) != len(params):
                 loss = super().step()
                 self._lists = self._state_lists()
                 return loss
@@ -92,7 +92,7 @@ class FastAdam(torch.optim.Adam):
 
     def _state_lists(self) -> list[tuple[list[torch.Tensor], ...]] | None:
         """Per group ``(params, exp_avgs, exp_avg_sqs, steps)``; None while any state is missing."""
-        lists = []
+        lists: list[tuple[list[torch.Tensor], ...]] = []
         for group in self.param_groups:
             params = list(group["params"])
             states = [self.state.get(p) for p in params]
