@@ -11,6 +11,8 @@ import pytest
 import torch
 
 from rtrl.experiments.bench import QUICK, run_bench
+from rtrl.experiments.bench_timing import count_flops
+from rtrl.nn import EnsembleMLP, fused
 from tests.cli_runner import run_rtrl
 
 # One thread: on a busy shared machine two spinning OpenMP threads slow an update 40-fold.
@@ -120,3 +122,17 @@ def test_bench_measures_the_rtrl_contestants_on_cuda() -> None:
         assert row["ms_per_update"] > 0
         assert row["act_us_median"] > 0
     assert any("rtrl on cuda" in line for line in lines)
+
+
+def test_flops_are_counted_on_the_fused_path_too() -> None:
+    net = EnsembleMLP(2, 23, (64, 64))
+    x = torch.randn(32, 23)
+
+    def update() -> None:
+        net(x).sum().backward()
+
+    # forward 2·B·(23·64 + 64·64) per member; backward: ∂W for all, ∂x past layer 1
+    forward = 2 * 2 * 32 * (23 * 64 + 64 * 64)
+    backward = 2 * forward - 2 * 2 * 32 * 23 * 64
+    with fused.fused_kernels(True):
+        assert count_flops(update) == forward + backward

@@ -3,6 +3,10 @@ reference path (``torch.baddbmm`` through autograd) in float32."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 
@@ -126,3 +130,26 @@ def test_no_grad_forward_builds_no_graph() -> None:
         y = net(torch.randn(8, 5))
     assert y.grad_fn is None
     assert y.shape == (2, 8, 1)
+
+
+def test_the_environment_switch_turns_the_fused_path_off() -> None:
+    code = "from rtrl.nn import fused; print(fused.enabled())"
+    env = {**os.environ, fused.ENV_SWITCH: "0"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "False", out.stderr
+
+
+@needs_onednn
+def test_one_member_alone_equals_the_reference_and_keeps_its_gradient() -> None:
+    torch.manual_seed(0)
+    net = EnsembleMLP(2, 23, (64, 48))
+    x = torch.randn(32, 23)
+    with torch.no_grad():
+        with fused.fused_kernels(True):
+            fast = net.member(x, 1)
+        with fused.fused_kernels(False):
+            reference = net.member(x, 1)
+    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5 * float(reference.abs().max()))
+    torch.testing.assert_close(fast, net(x)[1].detach(), rtol=1e-5, atol=1e-4)
+    net.member(x, 0).sum().backward()  # with gradients on it takes a differentiable path
+    assert net.layers[0].weight.grad is not None

@@ -18,7 +18,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from rtrl.buffers.batch import Batch
-from rtrl.nn import NumpyPolicy
+from rtrl.nn import NumpyPolicy, fused
 
 
 def interleaved(
@@ -77,8 +77,12 @@ def update_call(model: Any) -> Callable[[], Any]:
 
 
 def count_flops(call: Callable[[], Any]) -> int:
-    """Floating-point operations of one call (matrix products; elementwise ops are free)."""
-    with FlopCounterMode(display=False) as counter:
+    """Floating-point operations of one call (matrix products; elementwise ops are free).
+
+    Counted on the reference kernels (``torch.mm`` and kin, which the counter knows): the
+    fused path's oneDNN products are the same products, but invisible to it.
+    """
+    with fused.fused_kernels(False), FlopCounterMode(display=False) as counter:
         call()
     return int(counter.get_total_flops())
 
@@ -88,19 +92,26 @@ def matmul_peak_gflops(
 ) -> float:
     """Best fp32 ``a @ b`` throughput of ``size × size`` matrices on ``device``, in GFLOP/s.
 
-    ``sync`` (e.g. ``torch.cuda.synchronize``) waits for an accelerator's queued kernels.
+    On a CPU the best of ``torch.mm`` (MKL) and the fused path's oneDNN product
+    (``rtrl.nn.fused.matmul``, where this build has it): the floor is what the fastest
+    kernel the agents use could do. ``sync`` (e.g. ``torch.cuda.synchronize``) waits for an
+    accelerator's queued kernels.
     """
     a, b = torch.randn(size, size, device=device), torch.randn(size, size, device=device)
-    torch.mm(a, b)  # first call: thread pool start-up and page faults
-    if sync is not None:
-        sync()
+    kernels: list[Callable[[], Any]] = [lambda: torch.mm(a, b)]
+    if a.device.type == "cpu" and fused.available():
+        kernels.append(lambda: fused.matmul(a, b))
     best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        torch.mm(a, b)
+    for kernel in kernels:
+        kernel()  # first call: thread pool start-up, page faults, oneDNN's kernel generation
         if sync is not None:
             sync()
-        best = min(best, time.perf_counter() - start)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            kernel()
+            if sync is not None:
+                sync()
+            best = min(best, time.perf_counter() - start)
     return 2 * size**3 / best / 1e9
 
 

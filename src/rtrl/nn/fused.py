@@ -19,7 +19,8 @@ as one :class:`torch.autograd.Function` with a hand-written backward:
   network) are skipped, and so is ``∂x`` of the first layer unless the input needs it.
 
 It is used for float32 CPU tensors outside autocast when oneDNN is available and
-:func:`enabled` says so; everything else (float64, bf16 autocast, CUDA) takes the
+:func:`enabled` says so (``RTRL_FUSED=0`` in the environment, or :func:`fused_kernels`,
+turns it off); everything else (float64, bf16 autocast, CUDA) takes the
 reference path of :mod:`rtrl.nn.networks`. Products with an inner or output width under
 ``MIN_WIDTH`` go to ``torch.mm``, where oneDNN was not faster (value heads, a 12-wide
 policy head), and so do float64 products (which is how the tests check the hand-written
@@ -29,6 +30,7 @@ backward exactly).
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -37,7 +39,10 @@ import torch
 MIN_WIDTH = 16
 """Narrowest inner or output width sent to oneDNN; narrower products use ``torch.mm``."""
 
-_STATE = {"enabled": True}
+ENV_SWITCH = "RTRL_FUSED"
+"""Set to ``0`` to run every MLP on the reference path (read once, at import)."""
+
+_STATE = {"enabled": os.environ.get(ENV_SWITCH, "1") != "0"}
 
 
 def _onednn_linear() -> Any:

@@ -188,9 +188,14 @@ class EnsembleMLP(nn.Module):
     def member(self, x: torch.Tensor, index: int) -> torch.Tensor:
         """Member ``index`` alone: ``(B, in)`` → ``(B, out)``; the lean acting path."""
         last = len(self.layers) - 1
+        fast = fused.applies(x) and not torch.is_grad_enabled()  # affine has no backward
         for i, layer in enumerate(self.layers):
             assert isinstance(layer, EnsembleLinear)
+            relu = i < last or self.activate_last
+            if fast:
+                x = fused.affine(x, layer.weight[index], layer.bias[index, 0], relu)
+                continue
             x = layer.member(x, index)
-            if i < last or self.activate_last:
+            if relu:
                 x = torch.relu(x)
         return x
