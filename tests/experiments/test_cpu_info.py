@@ -27,3 +27,22 @@ def test_an_unreadable_cpuinfo_says_the_units_are_unknown(tmp_path: Path):
     info = cpu_info(tmp_path / "missing")
     assert info.bf16 is None
     assert info.describe().endswith("(vector and bf16 units unknown)")
+
+
+def amd(family: int, flags: str) -> str:
+    text = cpuinfo("AMD EPYC", flags).replace("vendor_id\t: x", "vendor_id\t: AuthenticAMD")
+    return text.replace("model name", f"cpu family\t: {family}\nmodel name")
+
+
+def test_an_amd_core_is_named_by_its_generation_when_the_model_name_hides_it():
+    assert parse_cpuinfo(amd(26, "avx2 avx512f avx512_bf16")).describe() == (
+        "AMD EPYC (Zen 5; AVX-512; bf16: AVX-512 BF16, no AMX)"
+    )
+    assert parse_cpuinfo(amd(25, "avx2 avx512f avx512_bf16")).generation == "Zen 4"
+    assert parse_cpuinfo(amd(25, "avx2")).generation == "Zen 3"
+    assert parse_cpuinfo(amd(23, "avx2")).generation == "Zen, Zen+ or Zen 2"
+    assert parse_cpuinfo(amd(21, "avx")).generation is None
+    intel = cpuinfo("Intel Xeon", "avx2").replace(
+        "x\nmodel", "GenuineIntel\ncpu family\t: 6\nmodel"
+    )
+    assert parse_cpuinfo(intel).generation is None
