@@ -153,3 +153,14 @@ def test_one_member_alone_equals_the_reference_and_keeps_its_gradient() -> None:
     torch.testing.assert_close(fast, net(x)[1].detach(), rtol=1e-5, atol=1e-4)
     net.member(x, 0).sum().backward()  # with gradients on it takes a differentiable path
     assert net.layers[0].weight.grad is not None
+
+
+def test_a_policy_on_a_batch_of_sequences_keeps_its_shape() -> None:
+    policy = TanhGaussianPolicy(23, 6, (32, 32))
+    x = torch.randn(4, 3, 23)
+    with fused.fused_kernels(True):
+        fast = policy(x).mean
+    with fused.fused_kernels(False):
+        reference = policy(x).mean
+    assert fast.shape == (4, 3, 6)
+    torch.testing.assert_close(fast, reference)

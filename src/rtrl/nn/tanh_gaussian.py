@@ -137,7 +137,7 @@ class TanhGaussianPolicy(nn.Module):
 
     def forward(self, x: torch.Tensor) -> TanhGaussian:
         """Observations ``(B, in_features)`` → distribution over ``(B, A)`` actions."""
-        if fused.applies(x):  # trunk and head as one autograd node (an ensemble of one)
+        if x.dim() == 2 and fused.applies(x):  # trunk and head as one node (an ensemble of one)
             layers = self.affine_layers()
             weights = [w.unsqueeze(0) for w, _ in layers]
             biases = [b.view(1, 1, -1) for _, b in layers]
