@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import pickle
 
 import pytest
 import torch
@@ -87,3 +88,15 @@ def test_zero_grad_drops_or_zeroes() -> None:
     assert all(p.grad is not None and not p.grad.any() for p in net.parameters())
     opt.zero_grad()
     assert all(p.grad is None for p in net.parameters())
+
+
+def test_a_pickled_copy_steps_like_the_original() -> None:
+    fast_net, _ = _pair()
+    fast = FastAdam(fast_net.parameters(), lr=1e-2)
+    for i in range(3):
+        _step(fast_net, fast, seed=i)
+    copy_net, copy_opt = pickle.loads(pickle.dumps((fast_net, fast)))  # as a learner process
+    for i in range(3, 8):
+        for net, opt in ((fast_net, fast), (copy_net, copy_opt)):
+            _step(net, opt, seed=i)
+    _assert_same(copy_net, fast_net)

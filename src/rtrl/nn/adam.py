@@ -26,6 +26,12 @@ class FastAdam(torch.optim.Adam):
         super().__init__(params, lr=lr, fused=True)
         self._lists: list[tuple[list[torch.Tensor], ...]] | None = None
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Unpickling (a learner process, ``copy.deepcopy``): torch pickles only the
+        defaults, state and groups; the state lists are rebuilt at the next step."""
+        super().__setstate__(state)
+        self._lists = None
+
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         """``torch.optim.Adam.load_state_dict``; the state lists are rebuilt at the next step."""
         super().load_state_dict(state_dict)
