@@ -6,6 +6,8 @@
 - :mod:`rtrl.nn.popart`: Pop-Art value normalisation.
 - :mod:`rtrl.nn.polyak`: Polyak averaging for target networks.
 - :mod:`rtrl.nn.numpy_policy`: a policy in plain numpy (acting without torch).
+- :mod:`rtrl.nn.fused`: an MLP as one autograd node, fp32 products through oneDNN (CPU).
+- :mod:`rtrl.nn.adam`: ``FastAdam``, torch's fused Adam without its per-step Python.
 
 The names below are loaded lazily (PEP 562), so that ``import rtrl.nn.numpy_policy`` does
 not import torch.
