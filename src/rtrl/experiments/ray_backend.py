@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import heapq
-import logging
 import os
 import socket
 import time
@@ -52,6 +51,7 @@ from rtrl.experiments.shared_fs import (
     write_token,
 )
 from rtrl.experiments.sweep_cost import launch_order
+from rtrl.realtime.ray_cluster import init_ray
 
 #: Ray's own retries of a task whose worker process or node died (each resumes the run).
 RAY_RETRIES = 2
@@ -136,16 +136,7 @@ def _token(sweep_dir: Path | None, runs: list[_Run]) -> Token:
 
 
 def _init(ray: Any, address: str | None) -> None:
-    try:  # no dashboard for a local instance (and its package is an extra of ray)
-        ray.init(
-            address=address,
-            include_dashboard=False if address is None else None,
-            log_to_driver=False,  # each run's output is in its train.log
-            logging_level=logging.WARNING,
-        )
-    except (ConnectionError, RuntimeError, ValueError) as error:
-        where = f"join Ray at {address!r}" if address else "start a local Ray instance"
-        raise BackendError(f"cannot {where}: {_one_line(error)}") from None
+    init_ray(ray, address, BackendError)
 
 
 def _absolute_run(run: RunLike) -> _Run:

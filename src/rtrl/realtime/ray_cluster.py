@@ -26,16 +26,7 @@ def join(placement: RayPlacement) -> tuple[Any, bool]:
         raise ConnectionError("--learner ray needs Ray: pip install 'rtrl[ray]'") from None
     owner = not ray.is_initialized()
     if owner:
-        try:
-            ray.init(
-                address=placement.address,
-                include_dashboard=False if placement.address is None else None,
-                log_to_driver=False,
-                logging_level=logging.WARNING,
-            )
-        except (ConnectionError, RuntimeError, ValueError) as error:
-            where = placement.address or "a local Ray instance"
-            raise ConnectionError(f"cannot join Ray at {where}: {one_line(error)}") from None
+        init_ray(ray, placement.address, ConnectionError)
     offered = ray.cluster_resources()
     short = {k: v for k, v in placement.resources.items() if offered.get(k, 0.0) < v}
     if short:
@@ -46,6 +37,23 @@ def join(placement: RayPlacement) -> tuple[Any, bool]:
         has = ", ".join(f"{k}={v:g}" for k, v in sorted(offered.items()) if not k.startswith(skip))
         raise ValueError(f"no node of the Ray cluster offers {wanted} (it offers {has})")
     return ray, owner
+
+
+def init_ray(ray: Any, address: str | None, error: type[Exception]) -> None:
+    """``ray.init`` as rtrl joins Ray (the learner here, sweeps' Ray backend): no dashboard
+    for a local instance (its package is an extra of Ray), no worker output on the driver
+    (each run's is in its own log), warnings only; a failure is raised as ``error``, in one
+    line."""
+    try:
+        ray.init(
+            address=address,
+            include_dashboard=False if address is None else None,
+            log_to_driver=False,
+            logging_level=logging.WARNING,
+        )
+    except (ConnectionError, RuntimeError, ValueError) as failure:
+        where = f"join Ray at {address!r}" if address else "start or join a local Ray instance"
+        raise error(f"cannot {where}: {one_line(failure)}") from None
 
 
 def one_line(error: BaseException, limit: int = 120) -> str:
