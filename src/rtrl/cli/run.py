@@ -179,22 +179,17 @@ def workers(flag: str | None) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from rtrl.envs import make_env
     from rtrl.envs.make import observation_form
-    from rtrl.realtime.loop import LoopConfig
     from rtrl.realtime.plot import plot_timing
-    from rtrl.realtime.priority import resolve
     from rtrl.realtime.session import (
         build_loop,
-        layout_bounds,
         link_of,
         next_folder,
         run_episodes,
         world_env_config,
     )
-    from rtrl.realtime.telemetry import Telemetry, format_summary
+    from rtrl.realtime.telemetry import Telemetry
     from rtrl.training.evaluate_run import load_run_agent
 
     check(args)
@@ -203,39 +198,10 @@ def run(args: argparse.Namespace) -> int:
     link = link_of(spec.env)
     form = observation_form(spec.env, env.observation_space)
     policy = loop_policy(agent, spec.env, env.observation_space, form)
-    if not spec.env.real_time:
-        seen = (
-            "saw the previous action, not the one being applied"
-            if spec.env.previous_action
-            else "ignores the action being applied"
-        )
-        print(
-            f"warning: {args.run_dir} was trained in the turn-based setting (E): its policy "
-            f"{seen}, so it acts one step late",
-            file=sys.stderr,
-        )
-    safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)
-    if safe is not None and safe.shape != env.action_space.shape:
-        raise UserError(f"--safe-action needs {env.action_space.shape} values, got {safe.size}")
-    try:
-        priority, note = resolve(args.rt_priority, wall=args.clock == "wall")
-    except ValueError as error:
-        raise UserError(str(error)) from None
-    if note is not None:
-        print(f"note: {note}", file=sys.stderr)
-    pool = workers(args.inference_workers)
-    config = LoopConfig(
-        dt=args.dt,
-        late=args.late,
-        safe_action=safe,
-        observation=form,
-        rt_priority=priority,
-        delays=layout_bounds(link),
-        delay_observe=spec.env.delay_observe,
-    )
+    warn_if_turn_based(args.run_dir, spec.env)
+    config = loop_config(args, spec.env, env.action_space, form, link)
     folder = next_folder(args.run_dir)
     telemetry = Telemetry(folder)
-    compute_s = args.compute_ms / 1000
     factory = functools.partial(run_policy, str(args.run_dir)) if args.inference_processes else None
     loop = build_loop(
         env,
@@ -243,30 +209,88 @@ def run(args: argparse.Namespace) -> int:
         config,
         args.clock,
         args.world,
-        compute_s,
-        inference_workers=pool,
+        args.compute_ms / 1000,
+        inference_workers=workers(args.inference_workers),
         policy_factory=factory,
         link=link,
     )
     seeds = [args.seed + i for i in range(args.episodes)]
     results = run_episodes(loop, args.episodes, seeds, telemetry)
     plot_timing(folder)
-    summary = telemetry.summary()
-    returns = [e.ret for e in results]
+    report(args, spec, step, [e.ret for e in results], telemetry.summary(), folder)
+    return 0
+
+
+def warn_if_turn_based(run_dir: Path, env: Any) -> None:
+    """Say on stderr that a policy trained in E acts one step late in the loop."""
+    if env.real_time:
+        return
+    seen = (
+        "saw the previous action, not the one being applied"
+        if env.previous_action
+        else "ignores the action being applied"
+    )
+    print(
+        f"warning: {run_dir} was trained in the turn-based setting (E): its policy "
+        f"{seen}, so it acts one step late",
+        file=sys.stderr,
+    )
+
+
+def loop_config(args: argparse.Namespace, env: Any, action_space: Any, form: Any, link: Any) -> Any:
+    """The ``LoopConfig`` of the flags: the safe action checked against ``action_space``,
+    the real-time priority resolved (a note on stderr where it cannot be had)."""
+    import numpy as np
+
+    from rtrl.realtime.loop import LoopConfig
+    from rtrl.realtime.priority import resolve
+    from rtrl.realtime.session import layout_bounds
+
+    safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)
+    if safe is not None and safe.shape != action_space.shape:
+        raise UserError(f"--safe-action needs {action_space.shape} values, got {safe.size}")
+    try:
+        priority, note = resolve(args.rt_priority, wall=args.clock == "wall")
+    except ValueError as error:
+        raise UserError(str(error)) from None
+    if note is not None:
+        print(f"note: {note}", file=sys.stderr)
+    return LoopConfig(
+        dt=args.dt,
+        late=args.late,
+        safe_action=safe,
+        observation=form,
+        rt_priority=priority,
+        delays=layout_bounds(link),
+        delay_observe=env.delay_observe,
+    )
+
+
+def report(
+    args: argparse.Namespace,
+    spec: Any,
+    step: int,
+    returns: list[float],
+    summary: dict[str, Any],
+    folder: Path,
+) -> None:
+    """The episodes' returns and the timing summary: one JSON line with ``--json``, else
+    words."""
+    import numpy as np
+
+    from rtrl.realtime.telemetry import format_summary
+
     if args.json:
-        print(
-            json.dumps(
-                {
-                    "agent": spec.agent,
-                    "env": spec.env.id,
-                    "step": step,
-                    "returns": returns,
-                    "folder": str(folder),
-                    "timing": summary,
-                }
-            )
-        )
-        return 0
+        record = {
+            "agent": spec.agent,
+            "env": spec.env.id,
+            "step": step,
+            "returns": returns,
+            "folder": str(folder),
+            "timing": summary,
+        }
+        print(json.dumps(record))
+        return
     print(
         f"{spec.agent} on {spec.env.id} at step {step}, {args.clock} clock, dt {args.dt} s, "
         f"late rule {args.late}: return {np.mean(returns):.1f} ± {np.std(returns):.1f} over "
@@ -274,7 +298,6 @@ def run(args: argparse.Namespace) -> int:
     )
     print(format_summary(summary))
     print(f"per-step timing: {folder}/steps.csv, timing.png")
-    return 0
 
 
 def run_policy(run_dir: str, index: int = 0) -> Any:
