@@ -72,6 +72,31 @@ def read_steps(path: Path) -> dict[str, np.ndarray]:
     return columns
 
 
+def _histogram_panel(ax: Any, column: np.ndarray, label: str, log: bool) -> None:
+    """A histogram of ``|column|`` in ms with its median and p99 (log bins, or the central
+    99 % on linear bins)."""
+    values = np.abs(column[np.isfinite(column)]) * 1e3
+    ax.set_title(label, fontsize=9)
+    ax.set_xlabel("ms")
+    if not len(values):
+        ax.text(0.5, 0.5, "no value", ha="center", transform=ax.transAxes)
+        return
+    if log:
+        low = max(values.min(), 1e-4)
+        high = max(values.max(), low * 1.01)
+        ax.hist(np.clip(values, low, None), bins=np.geomspace(low, high, 60), color="C0")
+        ax.set_xscale("log")
+    else:
+        low, high = np.percentile(values, [0.5, 99.5])
+        high = max(high, low + 1e-3)
+        ax.hist(np.clip(values, low, high), bins=np.linspace(low, high, 60), color="C0")
+        ax.set_title(f"{label} (0.5-99.5 %)", fontsize=9)
+    for q, style in ((50, "-"), (99, "--")):
+        v = float(np.percentile(values, q))
+        ax.axvline(v, color="C3", linestyle=style, label=f"p{q} {v:.3g} ms")
+    ax.legend(fontsize=8)
+
+
 def plot_timing(folder: Path, title: str | None = None) -> Path | None:
     """Write ``folder/timing.png``; returns its path (None if there is no step yet)."""
     path = Path(folder) / "steps.csv"
@@ -105,26 +130,7 @@ def plot_timing(folder: Path, title: str | None = None) -> Path | None:
     if delayed:
         _delays_panel(axes[len(panels) + aged], steps)
     for ax, (name, label, log) in zip(axes, panels, strict=False):
-        values = np.abs(steps[name][np.isfinite(steps[name])]) * 1e3
-        ax.set_title(label, fontsize=9)
-        ax.set_xlabel("ms")
-        if not len(values):
-            ax.text(0.5, 0.5, "no value", ha="center", transform=ax.transAxes)
-            continue
-        if log:
-            low = max(values.min(), 1e-4)
-            high = max(values.max(), low * 1.01)
-            ax.hist(np.clip(values, low, None), bins=np.geomspace(low, high, 60), color="C0")
-            ax.set_xscale("log")
-        else:
-            low, high = np.percentile(values, [0.5, 99.5])
-            high = max(high, low + 1e-3)
-            ax.hist(np.clip(values, low, high), bins=np.linspace(low, high, 60), color="C0")
-            ax.set_title(f"{label} (0.5-99.5 %)", fontsize=9)
-        for q, style in ((50, "-"), (99, "--")):
-            v = float(np.percentile(values, q))
-            ax.axvline(v, color="C3", linestyle=style, label=f"p{q} {v:.3g} ms")
-        ax.legend(fontsize=8)
+        _histogram_panel(ax, steps[name], label, log)
     if learning:
         ax = axes[-1]
         version = np.where(steps["version"] >= 0, steps["version"], np.nan)
