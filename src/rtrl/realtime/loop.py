@@ -242,6 +242,22 @@ class RealTimeLoop:
         c = config.initial_action
         return default_initial_action(space) if c is None else validate_initial_action(space, c)
 
+    def _decide(
+        self, index: int, due: float, applied: Any
+    ) -> tuple[Any, Decision | None, bool, float, float]:
+        """Boundary ``index``'s action: the actor's decision, else the late rule's (``wait``
+        stretches the step); with the decision, whether it was on time, the lateness (NaN
+        for a late rule that did not wait) and the boundary as it happened."""
+        decision = self.actor.collect(index, due)
+        if decision is not None:
+            return decision.action, decision, True, 0.0, due
+        self.late_steps += 1
+        action, decision = self._late_action(index, applied)
+        if decision is None:
+            return action, None, False, math.nan, due
+        boundary = self.clock.wait_until(max(due, decision.finished))  # waited: stretched
+        return decision.action, decision, False, boundary - due, boundary
+
     def _late_action(self, index: int, applied: Any) -> tuple[Any, Decision | None]:
         if self.config.late == "wait":
             return None, self.actor.wait_for(index)
@@ -282,17 +298,7 @@ class RealTimeLoop:
                 chosen_action(self.action_space, applied)
 
             self.clock.wait_until(due, rehearse)
-            decision = self.actor.collect(index, due)
-            on_time, lateness, boundary = decision is not None, 0.0, due
-            if decision is None:
-                self.late_steps += 1
-                action, decision = self._late_action(index, applied)
-                lateness = math.nan
-                if decision is not None:  # waited: the step stretched
-                    boundary = self.clock.wait_until(max(due, decision.finished))
-                    lateness = boundary - due
-            if decision is not None:
-                action = decision.action
+            action, decision, on_time, lateness, boundary = self._decide(index, due, applied)
             action = chosen_action(self.action_space, action)
             self.world.send(action)
             received = self.world.received_at
@@ -309,19 +315,8 @@ class RealTimeLoop:
             if received - scheduled > dt:  # an overrun: re-anchor, no back-to-back boundaries
                 self.reanchors += 1
                 boundary = received
-            timing = Timing(
-                boundary=scheduled,
-                boundary_error=received - scheduled,
-                obs_age=read_at - reading.time,
-                compute_s=decision.compute_s if decision is not None else math.nan,
-                lateness=lateness,
-                version=decision.version if decision is not None else -1,
-                ticks=reading.ticks,
-                action_age=0 if decision is None else index + 1 - decision.index,
-                action_age_s=math.nan if decision is None else received - decision.offered,
-            )
+            timing = _timing(index, scheduled, received, read_at, reading, decision, lateness)
             self.steps += 1
-            flags = dict(terminated=reading.terminated, truncated=reading.truncated)
             chosen = decision is not None and decision.index == index
             yield Step(
                 index,
@@ -329,7 +324,8 @@ class RealTimeLoop:
                 action,
                 reading.reward,
                 x_next,
-                **flags,
+                terminated=reading.terminated,
+                truncated=reading.truncated,
                 on_time=on_time,
                 chosen=chosen,
                 timing=timing,
@@ -342,3 +338,26 @@ class RealTimeLoop:
             applied, x, index = action, x_next, index + 1
             if self.clock.virtual:  # its modelled actor computes at the offer: keep the order
                 self.actor.offer(x, index, read_at)
+
+
+def _timing(
+    index: int,
+    scheduled: float,
+    received: float,
+    read_at: float,
+    reading: Reading,
+    decision: Decision | None,
+    lateness: float,
+) -> Timing:
+    """Step ``index``'s timing record (docs/realtime.md, "Telemetry")."""
+    return Timing(
+        boundary=scheduled,
+        boundary_error=received - scheduled,
+        obs_age=read_at - reading.time,
+        compute_s=decision.compute_s if decision is not None else math.nan,
+        lateness=lateness,
+        version=decision.version if decision is not None else -1,
+        ticks=reading.ticks,
+        action_age=0 if decision is None else index + 1 - decision.index,
+        action_age_s=math.nan if decision is None else received - decision.offered,
+    )
