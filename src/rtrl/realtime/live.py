@@ -153,28 +153,15 @@ class LiveTrainer(LiveLifecycle):
             priority, self.priority_note = resolve(live.rt_priority, wall=live.clock == "wall")
         except ValueError as error:
             raise SpecError(str(error)) from None
-        seed = self.config.seed
         self.world_env = make_env(world_env_config(spec.env))
         self.eval_env = make_env(spec.env)  # the stepped RealTimeMDP (RandomDelayMDP) copy
         agent_class = AGENTS[spec.agent][0]
-        try:
-            self.agent = build_agent(spec, self.eval_env)
-        except SpecError:
-            self._close_envs()
-            raise
         space = self.world_env.action_space
-        self.safe_action = None
-        if live.safe_action is not None:
-            self.safe_action = np.asarray(live.safe_action, np.float32)
-            if self.safe_action.shape != space.shape:
-                self._close_envs()
-                raise SpecError(
-                    f"--safe-action needs {int(np.prod(space.shape or ()))} values for "
-                    f"{spec.env.id}, got {self.safe_action.size}"
-                )
-        try:  # its buffer and board too (shared memory for a process)
+        try:  # the learner's buffer and board too (shared memory for a process)
+            self.agent = build_agent(spec, self.eval_env)
+            self.safe_action = self._safe_action(space)
             self._make_learner()
-        except (ValueError, ConnectionError) as error:  # the Ray learner's placement
+        except (ValueError, ConnectionError) as error:  # ... and the Ray learner's placement
             self._close_envs()
             raise SpecError(str(error)) from None
         self.store = BufferStore(run_dir.checkpoint / CHUNK_FOLDER)
@@ -184,7 +171,32 @@ class LiveTrainer(LiveLifecycle):
         self.state = LiveState()
         # The loop is made here, so that a world that does not fit fails before the run
         # starts; the board gets the restored agent in run().
-        warmup = (self.config.warmup == "uniform", space.shape or ())
+        self.loop = self._build_loop(world, priority)
+        self.last_eval: dict[str, Any] | None = None
+        self.legacy_buffer = False
+        self._stop = TwoStageStop(run_dir, lambda: self.state.step, self._stopping, LiveStopped)
+        self.progress = Progress(1, False)  # the run's own from run() on
+        self._window = EpisodeStats([], [])
+        self._window_mark = (time.perf_counter(), 0, 0, 0, 0)  # time, step, updates, late, off
+        self._due = {"eval": False, "checkpoint": False}
+
+    def _safe_action(self, space: Any) -> np.ndarray | None:
+        """``--safe-action`` as an array of ``space``'s shape (``SpecError`` otherwise)."""
+        if self.live.safe_action is None:
+            return None
+        safe = np.asarray(self.live.safe_action, np.float32)
+        if safe.shape != space.shape:
+            raise SpecError(
+                f"--safe-action needs {int(np.prod(space.shape or ()))} values for "
+                f"{self.spec.env.id}, got {safe.size}"
+            )
+        return safe
+
+    def _build_loop(self, world: Callable[[Clock], World] | None, priority: Any) -> Any:
+        """The real-time loop of the live config, acting with the warm-up policy on the
+        board (closing the envs and raising ``SpecError`` for a world of other spaces)."""
+        spec, live, seed = self.spec, self.live, self.config.seed
+        warmup = (self.config.warmup == "uniform", self.world_env.action_space.shape or ())
         policy = WarmupPolicy(self.board, *warmup, derive_seed(seed, "warmup"))
         form = observation_form(spec.env, self.world_env.observation_space)  # dict for images
         link = link_of(spec.env)
@@ -197,8 +209,9 @@ class LiveTrainer(LiveLifecycle):
             delays=layout_bounds(link),
             delay_observe=spec.env.delay_observe,
         )
+        factory = worker_factory(self.board, *warmup, seed) if live.inference_processes else None
         try:
-            self.loop = build_loop(
+            return build_loop(
                 self.world_env,
                 policy,
                 loop_config,
@@ -208,21 +221,12 @@ class LiveTrainer(LiveLifecycle):
                 version=policy.version,
                 world=world,
                 inference_workers=live.inference_workers,
-                policy_factory=(
-                    worker_factory(self.board, *warmup, seed) if live.inference_processes else None
-                ),
+                policy_factory=factory,
                 link=link,
             )
         except ValueError as error:  # a world of other spaces
             self._close_envs()
             raise SpecError(f"{spec.env.id}: {error}") from None
-        self.last_eval: dict[str, Any] | None = None
-        self.legacy_buffer = False
-        self._stop = TwoStageStop(run_dir, lambda: self.state.step, self._stopping, LiveStopped)
-        self.progress = Progress(1, False)  # the run's own from run() on
-        self._window = EpisodeStats([], [])
-        self._window_mark = (time.perf_counter(), 0, 0, 0, 0)  # time, step, updates, late, off
-        self._due = {"eval": False, "checkpoint": False}
 
     def _make_learner(self) -> None:
         """The learner of ``--learner`` (the thread one on the virtual clock, or where a
