@@ -42,6 +42,7 @@ early (closing the generator), the loop sends ``safe_action`` when one is config
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -242,6 +243,20 @@ class RealTimeLoop:
         c = config.initial_action
         return default_initial_action(space) if c is None else validate_initial_action(space, c)
 
+    def _rehearse(self, index: int, due: float, applied: Any) -> None:
+        """The boundary's own work, results dropped: keeps its code and data in the caches
+        while the clock spins (after a sleep they are cold: 60x slower)."""
+        self.actor.collect(index, due)
+        chosen_action(self.action_space, applied)
+
+    def _anchor(self, scheduled: float, received: float) -> float:
+        """The next boundary's anchor: ``scheduled``, or ``received`` after an overrun of
+        more than a period (re-anchored: no back-to-back boundaries to catch up)."""
+        if received - scheduled > self.config.dt:
+            self.reanchors += 1
+            return received
+        return scheduled
+
     def _decide(
         self, index: int, due: float, applied: Any
     ) -> tuple[Any, Decision | None, bool, float, float]:
@@ -290,14 +305,7 @@ class RealTimeLoop:
         index = 0
         while True:
             due = boundary + dt
-
-            def rehearse(index: int = index, due: float = due, applied: Any = applied) -> None:
-                """The boundary's own work, results dropped: keeps its code and data in the
-                caches while the clock spins (after a sleep they are cold: 60x slower)."""
-                self.actor.collect(index, due)
-                chosen_action(self.action_space, applied)
-
-            self.clock.wait_until(due, rehearse)
+            self.clock.wait_until(due, functools.partial(self._rehearse, index, due, applied))
             action, decision, on_time, lateness, boundary = self._decide(index, due, applied)
             action = chosen_action(self.action_space, action)
             self.world.send(action)
@@ -311,10 +319,7 @@ class RealTimeLoop:
                 self.world.send(self.safe_action)  # at rest through the consumer's episode end
             if not (ended or self.clock.virtual):  # the policy's budget starts at the read
                 self.actor.offer(x_next, index + 1, read_at)
-            scheduled = boundary
-            if received - scheduled > dt:  # an overrun: re-anchor, no back-to-back boundaries
-                self.reanchors += 1
-                boundary = received
+            scheduled, boundary = boundary, self._anchor(boundary, received)
             timing = _timing(index, scheduled, received, read_at, reading, decision, lateness)
             self.steps += 1
             chosen = decision is not None and decision.index == index
