@@ -14,7 +14,8 @@ the sweep runs, a watcher
 
 The reference is the same sweep run uninterrupted by the local backend (the session's
 ``tiny_sweep``); every run's metrics.csv must equal it in all but the ``time_*`` columns.
-Takes about a minute (each task starts a fresh worker process that imports torch).
+Takes about a minute (each task starts a fresh worker process that imports torch), so
+it is marked ``slow``: ``pytest -m slow`` runs it.
 """
 
 from __future__ import annotations
@@ -148,6 +149,7 @@ def two_node_cluster() -> Any:
     return Cluster(**options)
 
 
+@pytest.mark.slow  # about a minute: it kept the default suite over 5 minutes
 def test_a_sweep_survives_a_preempted_run_and_a_dead_node(tmp_path: Path, tiny_sweep: Path) -> None:
     out = tmp_path / "sweep"
     sweep = load_sweep("tiny")
