@@ -140,19 +140,22 @@ def test_the_environment_switch_turns_the_fused_path_off() -> None:
 
 
 @needs_onednn
-def test_one_member_alone_equals_the_reference_and_keeps_its_gradient() -> None:
+def test_one_member_alone_equals_the_reference_with_and_without_gradients() -> None:
     torch.manual_seed(0)
     net = EnsembleMLP(2, 23, (64, 48))
     x = torch.randn(32, 23)
-    with torch.no_grad():
-        with fused.fused_kernels(True):
-            fast = net.member(x, 1)
-        with fused.fused_kernels(False):
-            reference = net.member(x, 1)
-    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5 * float(reference.abs().max()))
-    torch.testing.assert_close(fast, net(x)[1].detach(), rtol=1e-5, atol=1e-4)
-    net.member(x, 0).sum().backward()  # with gradients on it takes a differentiable path
-    assert net.layers[0].weight.grad is not None
+    results = []
+    for on in (True, False):
+        with fused.fused_kernels(on):
+            with torch.no_grad():
+                alone = net.member(x, 1)
+            y = net.member(x.requires_grad_(), 1)  # DCAC's resampling: the actor loss flows
+            grads = torch.autograd.grad(y.square().sum(), [x, *net.parameters()])
+            results.append([alone, y, *grads])
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5 * float(b.detach().abs().max()))
+    torch.testing.assert_close(results[0][0], net(x)[1].detach(), rtol=1e-5, atol=1e-4)
+    assert not results[0][-2][0].any()  # member 0's weights get no gradient
 
 
 def test_a_policy_on_a_batch_of_sequences_keeps_its_shape() -> None:

@@ -187,15 +187,15 @@ class EnsembleMLP(nn.Module):
 
     def member(self, x: torch.Tensor, index: int) -> torch.Tensor:
         """Member ``index`` alone: ``(B, in)`` → ``(B, out)``; the lean acting path."""
+        if fused.applies(x):  # an ensemble of one: views of the member's parameters
+            layers = self.affine_layers()
+            weights = [w[index : index + 1] for w, _ in layers]
+            biases = [b[index : index + 1] for _, b in layers]
+            return fused.ensemble_mlp(x, weights, biases, self.activate_last)[0]
         last = len(self.layers) - 1
-        fast = fused.applies(x) and not torch.is_grad_enabled()  # affine has no backward
         for i, layer in enumerate(self.layers):
             assert isinstance(layer, EnsembleLinear)
-            relu = i < last or self.activate_last
-            if fast:
-                x = fused.affine(x, layer.weight[index], layer.bias[index, 0], relu)
-                continue
             x = layer.member(x, index)
-            if relu:
+            if i < last or self.activate_last:
                 x = torch.relu(x)
         return x
