@@ -180,9 +180,8 @@ def ensemble_mlp(
         ``(E, B, out)``. Parameters passed detached get no gradient, and their products
         are not computed.
     """
-    if not torch.is_grad_enabled():
-        with torch.no_grad():
-            return torch.stack(_forward(x, weights, biases, relu_last)[-1])
+    if not torch.is_grad_enabled():  # no graph: the kernels alone
+        return torch.stack(_forward(x, weights, biases, relu_last)[-1])
     params = [t for pair in zip(weights, biases, strict=True) for t in pair]
     out: torch.Tensor = _EnsembleMLPFunction.apply(x, relu_last, *params)
     return out
