@@ -4,7 +4,9 @@ One update each of RTAC (on one-step batches) and DCAC at K = 1, 3, 5, 13 (rando
 observations of a Pendulum-sized env: 3 state and 1 action dims, delay codes drawn uniformly)
 and on windows of a real WiFi-delayed Pendulum buffer (K = 13), 2×256 networks, batch 256,
 one thread; rounds interleave the agents so that a noisy shared machine slows them alike.
-Prints the median time per update and its ratio to RTAC's.
+Prints the median time per update and its ratio to RTAC's. ``dcac K=5 apart`` is the update
+with its target resampling apart from its losses (as before ``DCAC.chain``): what sharing the
+chain saves.
 
     OMP_NUM_THREADS=1 python benchmarks/dcac_speed.py [--rounds 40]
 """
@@ -22,6 +24,8 @@ import torch
 from gymnasium.spaces import Box
 
 from rtrl.agents import DCAC, RTAC, DCACConfig
+from rtrl.agents.rtac import optimise
+from rtrl.agents.weights import one_tick
 from rtrl.buffers import Batch, ReplayBuffer, Window
 from rtrl.envs import EnvConfig, make_env
 from rtrl.wrappers import DelayDistribution, RandomDelayLayout, RandomDelayMDP
@@ -43,6 +47,15 @@ def random_window(layout: RandomDelayLayout, g: torch.Generator) -> Window:
     zeros = torch.zeros(BATCH, steps)
     length = torch.full((BATCH,), steps, dtype=torch.int64)
     return Window(obs, reward, zeros, zeros.clone(), length)
+
+
+def apart_update(agent: DCAC, window: Window) -> object:
+    """One DCAC update whose target resamples its own actions (through the acting path)."""
+    shape = torch.Size((window.reward.shape[0], agent.action_dim))
+    noise = torch.stack(agent.draw_noise(agent.steps, shape))
+    y = agent.value_target(window, noise)
+    agent.popart.update_(one_tick(y, window.weight), agent.model.value_layers())
+    return optimise(agent, agent.losses(window, y, noise))
 
 
 def wifi_update(config: DCACConfig, g: torch.Generator) -> Callable[[], object]:
@@ -98,6 +111,9 @@ def main() -> None:
         agent = DCAC(config, space, action_space, layout)
         window = random_window(layout, g)
         runs[f"dcac K={steps}"] = lambda agent=agent, window=window: agent.update(window)
+        if steps == 5:
+            apart = DCAC(config, space, action_space, layout)
+            runs["dcac K=5 apart"] = lambda agent=apart, window=window: apart_update(agent, window)
     runs["dcac wifi K=13"] = wifi_update(config, g)
     times: dict[str, list[float]] = {name: [] for name in runs}
     for round_ in range(args.rounds + 3):

@@ -75,9 +75,10 @@ def make_batch(size: int = 7, obs_dim: int = OBS_DIM, seed: int = 0, device: str
 
 def set_popart(popart: torch.nn.Module, mean: float, std: float, updates: int) -> None:
     """Put Pop-Art statistics into a known state (``ν = μ² + σ²``)."""
-    popart.mean = torch.tensor(mean)
-    popart.mean_square = torch.tensor(mean**2 + std**2)
-    popart.std = torch.tensor(std)
+    dtype = popart.mean.dtype  # as the agent's (a float64 agent keeps float64 statistics)
+    popart.mean = torch.tensor(mean, dtype=dtype)
+    popart.mean_square = torch.tensor(mean**2 + std**2, dtype=dtype)
+    popart.std = torch.tensor(std, dtype=dtype)
     popart.updates = updates
 
 

@@ -13,7 +13,9 @@ import torch
 
 from rtrl.agents import DCAC, RTAC, DCACConfig
 from rtrl.agents import dcac as dcac_module
+from rtrl.agents.rtac import optimise
 from rtrl.agents.rtac_networks import MergedActorCritic, SeparateActorCritic
+from rtrl.agents.weights import one_tick
 from rtrl.buffers import ReplayBuffer, Window
 from rtrl.buffers.windows import sample_batch
 from rtrl.envs import EnvConfig, make_env
@@ -317,6 +319,33 @@ def test_gradient_routing(separate: bool, term: str) -> None:
         else:
             assert max(masses) == 0.0, f"{term} loss leaked into {name}"
     assert all(p.grad is None for p in agent.model_target.parameters())
+
+
+def separate_steps(agent: DCAC, window: Window) -> dict[str, torch.Tensor]:
+    """One update as steps 1–6 read, the target resampling its own actions (through the
+    acting path) and the losses theirs: what :meth:`DCAC.update` must equal."""
+    shape = torch.Size((window.reward.shape[0], ACTION_DIM))
+    noise = torch.stack(agent.draw_noise(agent.steps, shape))
+    y = agent.value_target(window, noise)
+    agent.popart.update_(one_tick(y, window.weight), agent.model.value_layers())
+    loss = agent.losses(window, y, noise)
+    return {**optimise(agent, loss), "train/backup_steps": loss.backup_steps}
+
+
+@pytest.mark.parametrize("separate", [False, True], ids=["merged", "separate"])
+def test_an_update_shares_one_resampling_between_target_and_losses(separate: bool) -> None:
+    """:meth:`DCAC.update` draws the chain once for both: on 3-step windows with mixed
+    delays and ends, its updates equal those of a target and losses that resample apart."""
+    shared, apart = float64_agent(separate), float64_agent(separate)
+    window = mixed_window()
+    for _ in range(12):  # past Pop-Art's first rescales (after 8 updates)
+        got, expected = shared.update(window), separate_steps(apart, window)
+        for key, value in expected.items():
+            torch.testing.assert_close(got[key], value, rtol=1e-10, atol=1e-12, msg=key)
+    assert float(got["train/backup_steps"]) == pytest.approx(np.mean([r[4] + 1 for r in ROWS]))
+    for ours, theirs in ((shared.model, apart.model), (shared.model_target, apart.model_target)):
+        for (name, p), q in zip(ours.named_parameters(), theirs.parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-10, atol=1e-12, msg=name)
 
 
 def test_losses_are_pure() -> None:

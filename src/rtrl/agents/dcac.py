@@ -5,8 +5,9 @@ an observation that holds the last ``K`` actions sent, oldest first (``RandomDel
 or ``ActionDelay(K)``, or ``RealTimeMDP`` for ``K = 1``), trained on windows of ``K``
 consecutive transitions ``x_t … x_{t+K}`` (:func:`rtrl.buffers.sample_windows`). Those
 actions are known dynamics: the value target re-plays the window with the current policy.
-:meth:`DCAC.update` runs steps 1–4, then :meth:`DCAC.losses` (steps 5–6), a pure function
-of the parameters, the window, ``y`` and the noise. ``K`` below is the window's length: the
+:meth:`DCAC.update` draws steps 1–2 once (:meth:`DCAC.chain`, with graph), reads them
+detached for steps 3–4, then runs :meth:`DCAC.losses` (steps 5–6) on the same chain, a pure
+function of the parameters, the window, ``y`` and the noise. ``K`` below is the window's length: the
 observation's action count unless ``DCACConfig.window`` shortens it (``window = 1`` is RTAC's
 one-step update on the delayed observation, the DCAC paper's RTAC baseline):
 
@@ -106,6 +107,19 @@ class DCACLoss(NamedTuple):
     """0-d detached mean of ``n + 1``, the rewards each target sums."""
 
 
+class Chain(NamedTuple):
+    """Steps (1)–(2) of one update, shared by its target and its policy loss."""
+
+    features: Any
+    """The online trunk's output at ``x_t`` (:meth:`RTACNetworks.features`)."""
+    n: torch.Tensor
+    """``(B,)`` int64: each row's backup cut (:meth:`DCAC.backup_steps`)."""
+    actions: torch.Tensor
+    """``(B, d, A)`` ``ã_0 … ã_{d−1}``, ``d = max n + 1``, with graph."""
+    log_prob: torch.Tensor
+    """``(B, d)`` their log-probabilities, with graph."""
+
+
 def depth(n: torch.Tensor) -> int:
     """``max n + 1``: the actions a batch with backups ``n`` needs resampled (one host sync)."""
     return int(n.max()) + 1
@@ -200,16 +214,33 @@ class DCAC(OffPolicyAgent):
         return sample_windows(buffer, batch_size, self.steps)
 
     def update(self, window: Window) -> dict[str, torch.Tensor]:  # type: ignore[override]
-        """One gradient step on ``window`` (steps 1–6); returns detached 0-d metrics."""
+        """One gradient step on ``window`` (steps 1–6); returns detached 0-d metrics.
+
+        The target and the policy loss resample the same actions (the same parameters and
+        noise: Pop-Art's step 4 touches only the value heads), so the chain is drawn once,
+        with its graph, and the target reads it detached (:class:`Chain`).
+        """
         shape = torch.Size((window.reward.shape[0], self.action_dim))
         noise = torch.stack(self.draw_noise(self.steps, shape))  # (K, B, A): ε of ã_0 … ã_{K−1}
         with autocast(self.config.bf16, self.device):
-            y = self.value_target(window, noise)  # (1)-(3)
+            chain = self.chain(window, noise)  # (1)-(2), with graph
+            y = self.value_target(window, noise, chain)  # (3)
             self.popart.update_(one_tick(y, window.weight), self.model.value_layers())  # (4)
-            loss = self.losses(window, y, noise)  # (5)-(6)
+            loss = self.losses(window, y, noise, chain)  # (5)-(6)
         return {**optimise(self, loss), "train/backup_steps": loss.backup_steps}
 
-    def losses(self, window: Window, y: torch.Tensor, noise: torch.Tensor) -> DCACLoss:
+    def chain(self, window: Window, noise: torch.Tensor) -> Chain:
+        """Steps (1)–(2) through the online networks, with graph: the trunk pass at ``x_t``,
+        the cut ``n`` and the actions resampled up to the batch's longest backup."""
+        obs = flat(window.obs)
+        features = self.model.features(obs[:, 0])
+        n = self.backup_steps(window)
+        actions, log_prob = self.resample(obs, noise, self.model.policy(features), depth(n))
+        return Chain(features, n, actions, log_prob)
+
+    def losses(
+        self, window: Window, y: torch.Tensor, noise: torch.Tensor, chain: Chain | None = None
+    ) -> DCACLoss:
         """Steps (5)–(6) of the module docstring: the named loss terms for ``window``.
 
         Pure (no Pop-Art step, no draw): calling it twice gives the same terms. The Pop-Art
@@ -219,14 +250,14 @@ class DCAC(OffPolicyAgent):
             window: ``K``-step windows.
             y: ``(B,)`` un-normalised value targets of :meth:`value_target`.
             noise: standard-normal ``ε`` ``(K, B, A)`` of ``ã_0 … ã_{K−1}``, as for ``y``.
+            chain: :meth:`chain` of ``window`` and ``noise`` if already drawn (None: drawn
+                here).
         """
         cfg = self.config
         obs = flat(window.obs)
-        features = self.model.features(obs[:, 0])
+        features, n, actions, log_prob = chain or self.chain(window, noise)
         weight = window.weight  # windows that start on an off-tick row weigh nothing
         value = mse_sum(self.model.values(features), self.popart.normalize(y), weight)  # (5)
-        n = self.backup_steps(window)
-        actions, log_prob = self.resample(obs, noise, self.model.policy(features), depth(n))
         x_next = self.bootstrap_state(obs, actions, n)
         v_next = self.popart.unnormalize(self.model.value_at(x_next, frozen=True).amin(0))
         rows = self.backup(cfg.entropy_scale * log_prob, -v_next, window.terminated, n)  # (6)
@@ -236,15 +267,24 @@ class DCAC(OffPolicyAgent):
         return DCACLoss(value, policy, total, log_prob[:, 0].detach(), steps)
 
     @torch.no_grad()
-    def value_target(self, window: Window, noise: torch.Tensor) -> torch.Tensor:
+    def value_target(
+        self, window: Window, noise: torch.Tensor, chain: Chain | None = None
+    ) -> torch.Tensor:
         """Steps (1)–(3): the un-normalised value target ``y`` ``(B,)`` (no gradient).
 
-        As RTAC's target, the actions come from the acting path (network 1's trunk alone).
+        Args:
+            chain: :meth:`chain` of ``window`` and ``noise``, read detached; None: the
+                actions are resampled here as RTAC's target draws its own, through the
+                acting path (network 1's trunk alone), which may round differently.
         """
         cfg = self.config
         obs = flat(window.obs)
-        n = self.backup_steps(window)  # (2), first: (1) stops at the longest backup
-        actions, log_prob = self.resample(obs, noise, self.model.act_policy(obs[:, 0]), depth(n))
+        if chain is None:
+            n = self.backup_steps(window)  # (2), first: (1) stops at the longest backup
+            first = self.model.act_policy(obs[:, 0])
+            actions, log_prob = self.resample(obs, noise, first, depth(n))
+        else:
+            n, actions, log_prob = chain.n, chain.actions.detach(), chain.log_prob.detach()
         x_next = self.bootstrap_state(obs, actions, n)  # x̃_{n+1}
         v_next = self.popart_target.unnormalize(self.model_target.value_at(x_next).amin(0))
         reward = window.reward[:, : log_prob.shape[1]]
