@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from rtrl.agents import RTAC, RTACConfig
-from rtrl.agents.rtac import RTACLoss
+from rtrl.agents.rtac import RTACLoss, optimise
 from rtrl.agents.rtac_networks import MergedActorCritic, SeparateActorCritic
+from rtrl.agents.weights import one_tick, tick_weights
 from rtrl.buffers.batch import Batch
 from rtrl.wrappers.layout import ObservationLayout
 from tests.agents import numpy_reference as ref
@@ -22,6 +23,7 @@ from tests.agents.agent_testlib import (
     STATE_DIM,
     action_space,
     grad_norm,
+    make_batch,
     obs_space,
     outside_noise,
     perturb_,
@@ -29,6 +31,7 @@ from tests.agents.agent_testlib import (
     rtmdp_layout,
     set_popart,
 )
+from tests.agents.test_equivalence import to_dtype
 
 
 def make_rtac(layout: ObservationLayout | None = None, **overrides: object) -> RTAC:
@@ -243,3 +246,48 @@ def test_refuses_a_layout_of_other_sizes() -> None:
     wrong = rtmdp_layout(state_dim=4)
     with pytest.raises(ValueError, match="does not match observation width 5"):
         RTAC(RTACConfig(hidden_sizes=HIDDEN), obs_space(), action_space(), wrong)
+
+
+def apart(agent: RTAC, batch: Batch) -> dict[str, torch.Tensor]:
+    """One update as steps 1–5 read, the target drawing its own ``ã`` through the acting
+    path and the losses theirs: what :meth:`RTAC.update` must equal."""
+    noise = agent.draw_noise(1, batch.action.shape)[0]
+    y = agent.value_target(batch, noise)
+    agent.popart.update_(one_tick(y, tick_weights(batch)), agent.model.value_layers())
+    return optimise(agent, agent.losses(batch, y, noise))
+
+
+def with_extras(batch: Batch, kind: str, seed: int) -> Batch:
+    """``batch`` with late rows (``chosen``) or staggered workers' columns."""
+    g = torch.Generator().manual_seed(seed)
+    size = batch.reward.shape[0]
+    ages = torch.randint(0, 4, (size,), generator=g)
+    chosen = (ages == 1).double() if kind == "staggered" else (ages > 0).double()
+    if kind == "plain":
+        return batch
+    if kind == "late":
+        return batch._replace(extras={"chosen": chosen})
+    older = torch.randn(batch.obs.shape, generator=g, dtype=batch.obs.dtype)
+    return batch._replace(extras={"age": ages, "chosen": chosen, "decision_obs": older})
+
+
+@pytest.mark.parametrize("kind", ["plain", "late", "staggered"])
+@pytest.mark.parametrize("separate", [False, True], ids=["merged", "separate"])
+def test_an_update_draws_once_for_target_and_losses(separate: bool, kind: str) -> None:
+    """:meth:`RTAC.update` reads the policy loss's ``ã`` for its target (at ``x_t``; with
+    staggered columns the target draws its own): its updates equal the two drawn apart."""
+    shared, reference = make_rtac(separate=separate), make_rtac(separate=separate)
+    for agent in (shared, reference):
+        to_dtype(agent, torch.float64)
+        perturb_(agent.model_target)
+    for i in range(12):  # past Pop-Art's first rescales (after 8 updates)
+        batch = with_extras(make_batch(size=16, seed=i).map(lambda t: t.double()), kind, i)
+        got, expected = shared.update(batch), apart(reference, batch)
+        for key, value in expected.items():
+            torch.testing.assert_close(got[key], value, rtol=1e-10, atol=1e-12, msg=key)
+    for ours, theirs in (
+        (shared.model, reference.model),
+        (shared.model_target, reference.model_target),
+    ):
+        for (name, p), q in zip(ours.named_parameters(), theirs.parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-10, atol=1e-12, msg=name)

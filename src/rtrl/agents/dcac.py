@@ -255,7 +255,7 @@ class DCAC(OffPolicyAgent):
         """
         cfg = self.config
         obs = flat(window.obs)
-        features, n, actions, log_prob = chain or self.chain(window, noise)
+        features, n, actions, log_prob = chain if chain is not None else self.chain(window, noise)
         weight = window.weight  # windows that start on an off-tick row weigh nothing
         value = mse_sum(self.model.values(features), self.popart.normalize(y), weight)  # (5)
         x_next = self.bootstrap_state(obs, actions, n)

@@ -4,9 +4,10 @@ The critic is a state-value function of the augmented state ``x_t = (s_t, a_t)``
 can share one network with the actor. For a batch ``(x_t, r_t, s_{t+1}, terminated)``
 draw ``ã ~ π(·|x_t)`` by reparameterisation; ``(s_{t+1}, ã)`` is the next augmented state
 (the stored next action is not used: RTMDP's action part is known dynamics, §3.2).
-:meth:`RTAC.update` runs steps 1–2, which change the agent, then :meth:`RTAC.losses`
-(steps 3–5), a pure function of the parameters, the batch, ``y`` and the noise; docs/design.md's
-Pop-Art order of operations:
+:meth:`RTAC.update` draws ``ã`` once (:meth:`RTAC.draw`, with graph), runs steps 1–2 (which
+change the agent) reading it detached, then :meth:`RTAC.losses` (steps 3–5) on the same draw,
+a pure function of the parameters, the batch, ``y`` and the noise; docs/design.md's Pop-Art
+order of operations:
 
 1. ``y = reward_scale·r + γ(1 − terminated)·min_i v̄_i(s_{t+1}, ã) − entropy_scale·log π(ã|x_t)``
    with the *target* networks ``v̄`` un-normalised by the *target* statistics
@@ -104,6 +105,19 @@ class RTACLoss(NamedTuple):
     """``β·policy + (1 − β)·value``."""
     log_prob: torch.Tensor
     """``(B,)`` detached ``log π(ã|x_t)``."""
+
+
+class Drawn(NamedTuple):
+    """``ã`` of one update (:meth:`RTAC.draw`), shared by its target and its policy loss."""
+
+    features: Any
+    """The online trunk's output at ``x_t`` (:meth:`RTACNetworks.features`)."""
+    action: torch.Tensor
+    """``(B, A)`` ``ã``, with graph."""
+    log_prob: torch.Tensor
+    """``(B,)`` ``log π(ã|·)``, with graph."""
+    at_obs: bool
+    """``ã`` was drawn at ``x_t`` (no staggered workers' columns): the target's too."""
 
 
 def optimise(agent: RTAC | DCAC, loss: RTACLoss | DCACLoss) -> dict[str, torch.Tensor]:
@@ -218,15 +232,33 @@ class RTAC(OffPolicyAgent):
         self._target_params = list(self.model_target.parameters())
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One gradient step on ``batch`` (steps 1–5); returns detached 0-d metrics."""
+        """One gradient step on ``batch`` (steps 1–5); returns detached 0-d metrics.
+
+        The target and the policy loss draw the same ``ã`` (the same parameters and noise:
+        step 2 rescales only the value heads), so it is drawn once, with its graph
+        (:meth:`draw`), and the target reads it detached; with staggered workers' columns
+        the policy loss draws at the decision's observation and the target draws its own.
+        """
         noise = self.draw_noise(1, batch.action.shape)[0]  # ε of ã (steps 1 and 5)
         with autocast(self.config.bf16, self.device):
-            y = self.value_target(batch, noise)  # (1)
+            drawn = self.draw(batch, noise)
+            y = self.value_target(batch, noise, drawn if drawn.at_obs else None)  # (1)
             self.popart.update_(one_tick(y, tick_weights(batch)), self.model.value_layers())  # (2)
-            loss = self.losses(batch, y, noise)  # (3)-(5)
+            loss = self.losses(batch, y, noise, drawn)  # (3)-(5)
         return optimise(self, loss)
 
-    def losses(self, batch: Batch, y: torch.Tensor, noise: torch.Tensor) -> RTACLoss:
+    def draw(self, batch: Batch, noise: torch.Tensor) -> Drawn:
+        """The online trunk pass at ``x_t`` and ``ã ~ π`` from ``noise``, with graph: at
+        ``x_t``, or at the decision's observation for staggered workers' rows."""
+        features = self.model.features(batch.obs)
+        decided = decided_rows(batch)  # staggered workers: the decision's own observation
+        policy_features = features if decided is None else self.model.features(decided[0])
+        action, log_prob = self.model.policy(policy_features).reparameterize(noise)  # ã ~ π
+        return Drawn(features, action, log_prob, decided is None)
+
+    def losses(
+        self, batch: Batch, y: torch.Tensor, noise: torch.Tensor, drawn: Drawn | None = None
+    ) -> RTACLoss:
         """Steps (3)–(5) of the module docstring: the named loss terms for ``batch``.
 
         A pure function of the parameters, ``batch``, ``y`` and ``noise``: it changes
@@ -237,13 +269,12 @@ class RTAC(OffPolicyAgent):
             batch: the transitions.
             y: ``(B,)`` un-normalised value targets of :meth:`value_target` (step 1).
             noise: standard-normal ``ε`` ``(B, A)`` of ``ã``, the one ``y`` was built with.
+            drawn: :meth:`draw` of ``batch`` and ``noise`` if already drawn (None: here).
         """
         cfg = self.config
-        features = self.model.features(batch.obs)
-        decided = decided_rows(batch)  # staggered workers: the decision's own observation
+        features, action, log_prob, _ = drawn if drawn is not None else self.draw(batch, noise)
+        decided = decided_rows(batch)
         chosen = chosen_rows(batch) if decided is None else decided[1]
-        policy_features = features if decided is None else self.model.features(decided[0])
-        action, log_prob = self.model.policy(policy_features).reparameterize(noise)  # ã ~ π
         ticks = tick_weights(batch)  # rows of 0 or 2+ ticks weigh nothing
         value = mse_sum(self.model.values(features), self.popart.normalize(y), ticks)  # (3), (4)
 
@@ -272,18 +303,23 @@ class RTAC(OffPolicyAgent):
         return obs[:, self._action_start : self._action_stop]
 
     @torch.no_grad()
-    def value_target(self, batch: Batch, noise: torch.Tensor) -> torch.Tensor:
+    def value_target(
+        self, batch: Batch, noise: torch.Tensor, drawn: Drawn | None = None
+    ) -> torch.Tensor:
         """Step (1): the un-normalised value target ``y`` ``(B,)`` (no gradient).
 
         Args:
             batch: the transitions (``obs``, ``reward``, ``next_obs``, ``terminated``).
             noise: standard-normal ``ε`` ``(B, A)`` of ``ã ~ π(·|x_t)``.
+            drawn: :meth:`draw` at ``x_t`` with this noise, read detached; None: ``ã`` is
+                drawn here through the acting path (network 1's trunk alone, half the work
+                of ``features``; its kernel may round differently, which a target can afford).
         """
         cfg = self.config
-        # ã from the same ε as in losses(). The acting path runs network 1's trunk alone,
-        # half the work of features(); its kernel may round differently, which a target can
-        # afford.
-        action, log_prob = self.model.act_policy(batch.obs).reparameterize(noise)
+        if drawn is None:
+            action, log_prob = self.model.act_policy(batch.obs).reparameterize(noise)
+        else:
+            action, log_prob = drawn.action.detach(), drawn.log_prob.detach()
         entropy = cfg.entropy_scale * log_prob
         chosen = chosen_rows(batch)
         if chosen is not None:  # late rows: the stored (applied) next action, no entropy
