@@ -123,6 +123,7 @@ def test_worker_processes_run_the_checkpoint_s_policy_on_the_wall_clock(run_dir:
         ),
         (["--dt", "0.05", "--clock", "virtual", "--rt-priority", "10"], "needs --clock wall"),
         (["--dt", "0.05", "--inference-processes"], "--inference-processes needs --inference-w"),
+        (["--dt", "0.05", "--safe-action", "0", "0"], "--safe-action needs 1 value for the"),
     ],
 )
 def test_bad_input_is_one_line(run_dir: Path, flags: list[str], message: str) -> None:

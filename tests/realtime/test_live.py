@@ -207,7 +207,7 @@ def test_turn_based_setting_and_bad_clock_settings_are_refused(tmp_path):
         LiveConfig(dt=0.05, late="wait")  # wall clock: a moving world
     with pytest.raises(ValueError, match="max-updates-per-step"):
         LiveConfig(dt=0.05, clock="virtual", max_updates_per_step=1)
-    with pytest.raises(live.SpecError, match="safe-action needs 1 values"):
+    with pytest.raises(live.SpecError, match="Pendulum-v1: --safe-action needs 1 value for"):
         train_live(spec(tmp_path), LiveConfig(dt=0.05, clock="virtual", safe_action=(0.0, 0.0)))
     assert not (tmp_path / "run").exists()  # nothing was created
 

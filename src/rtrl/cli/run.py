@@ -240,16 +240,12 @@ def warn_if_turn_based(run_dir: Path, env: Any) -> None:
 def loop_config(args: argparse.Namespace, env: Any, action_space: Any, form: Any, link: Any) -> Any:
     """The ``LoopConfig`` of the flags: the safe action checked against ``action_space``,
     the real-time priority resolved (a note on stderr where it cannot be had)."""
-    import numpy as np
-
     from rtrl.realtime.loop import LoopConfig
     from rtrl.realtime.priority import resolve
-    from rtrl.realtime.session import layout_bounds
+    from rtrl.realtime.session import checked_safe_action, layout_bounds
 
-    safe = None if args.safe_action is None else np.asarray(args.safe_action, np.float32)
-    if safe is not None and safe.shape != action_space.shape:
-        raise UserError(f"--safe-action needs {action_space.shape} values, got {safe.size}")
     try:
+        safe = checked_safe_action(args.safe_action, action_space)
         priority, note = resolve(args.rt_priority, wall=args.clock == "wall")
     except ValueError as error:
         raise UserError(str(error)) from None

@@ -73,6 +73,7 @@ from rtrl.realtime.ray_cluster import RayPlacement
 from rtrl.realtime.session import (
     WarmupPolicy,
     build_loop,
+    checked_safe_action,
     layout_bounds,
     link_of,
     next_folder,
@@ -182,15 +183,10 @@ class LiveTrainer(LiveLifecycle):
 
     def _safe_action(self, space: Any) -> np.ndarray | None:
         """``--safe-action`` as an array of ``space``'s shape (``SpecError`` otherwise)."""
-        if self.live.safe_action is None:
-            return None
-        safe = np.asarray(self.live.safe_action, np.float32)
-        if safe.shape != space.shape:
-            raise SpecError(
-                f"--safe-action needs {int(np.prod(space.shape or ()))} values for "
-                f"{self.spec.env.id}, got {safe.size}"
-            )
-        return safe
+        try:
+            return checked_safe_action(self.live.safe_action, space)
+        except ValueError as error:
+            raise SpecError(f"{self.spec.env.id}: {error}") from None
 
     def _build_loop(self, world: Callable[[Clock], World] | None, priority: Any) -> Any:
         """The real-time loop of the live config, acting with the warm-up policy on the

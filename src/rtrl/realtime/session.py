@@ -155,6 +155,21 @@ def link_of(env: EnvConfig) -> Link | None:
     return alpha, kappa
 
 
+def checked_safe_action(values: Any, space: gym.Space[Any]) -> np.ndarray | None:
+    """``--safe-action`` as a float32 array of ``space``'s shape (None where none is given);
+    ``ValueError`` saying how many values it needs otherwise."""
+    if values is None:
+        return None
+    safe = np.asarray(values, np.float32)
+    if safe.shape != space.shape:
+        needed = int(np.prod(space.shape or ()))
+        raise ValueError(
+            f"--safe-action needs {needed} value{'s' * (needed != 1)} for the action space "
+            f"{space}, got {safe.size}"
+        )
+    return safe
+
+
 def layout_bounds(link: Link | None) -> tuple[int, int] | None:
     """``LoopConfig.delays`` behind ``link``: the observation holds its largest transfers
     (None without a link: ``x = (s, a)``)."""
