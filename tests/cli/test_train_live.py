@@ -88,7 +88,10 @@ def test_a_live_folder_needs_its_clock_flags_and_a_turn_based_one_refuses_them(
         (["--clock", "virtual", "--dt", "0.05", "--late", "safe"], "--late safe needs"),
         (["--clock", "wall", "--dt", "0.05", "--compute-ms", "5"], "--clock virtual only"),
         (["--clock", "virtual", "--dt", "0.05", "--max-updates-per-step", "2"], "wall clock"),
-        (["--clock", "virtual", "--dt", "0.05", "--safe-action", "0", "0"], "--safe-action needs 1 value for the action space"),
+        (
+            ["--clock", "virtual", "--dt", "0.05", "--safe-action", "0", "0"],
+            "--safe-action needs 1 value for the action space",
+        ),
         (["--clock", "wall", "--dt", "0.05", "--updates-per-step", "2"], "--max-updates-per"),
         (["--clock", "virtual", "--dt", "0.05", "--learner", "ray"], "--learner ray needs --clock"),
         (["--clock", "wall", "--dt", "0.05", "--ray-address", "h:1"], "place --learner ray"),
