@@ -117,6 +117,11 @@ class LiveConfig:
             raise ValueError(f"--compute-ms must be >= 0, got {self.compute_ms}")
         if self.compute_ms and self.clock == "wall":
             raise ValueError("--compute-ms models compute time on --clock virtual only")
+        self._check_workers()
+        self._check_learner()
+        self._check_pacing()
+
+    def _check_workers(self) -> None:
         if self.inference_workers is not None:
             try:
                 check_workers(self.inference_workers)
@@ -138,7 +143,8 @@ class LiveConfig:
                 "--inference-processes needs --inference-workers on the wall clock, with the "
                 "process learner (whose shared snapshots the workers read)"
             )
-        self._check_learner()
+
+    def _check_pacing(self) -> None:
         priority = self.rt_priority
         if priority not in ("auto", "off") and not (
             isinstance(priority, int) and not isinstance(priority, bool) and 1 <= priority <= 99
