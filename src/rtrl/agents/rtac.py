@@ -242,7 +242,7 @@ class RTAC(OffPolicyAgent):
         noise = self.draw_noise(1, batch.action.shape)[0]  # ε of ã (steps 1 and 5)
         with autocast(self.config.bf16, self.device):
             drawn = self.draw(batch, noise)
-            y = self.value_target(batch, noise, drawn if drawn.at_obs else None)  # (1)
+            y = self.value_target(batch, noise, drawn)  # (1)
             self.popart.update_(one_tick(y, tick_weights(batch)), self.model.value_layers())  # (2)
             loss = self.losses(batch, y, noise, drawn)  # (3)-(5)
         return optimise(self, loss)
@@ -311,12 +311,13 @@ class RTAC(OffPolicyAgent):
         Args:
             batch: the transitions (``obs``, ``reward``, ``next_obs``, ``terminated``).
             noise: standard-normal ``ε`` ``(B, A)`` of ``ã ~ π(·|x_t)``.
-            drawn: :meth:`draw` at ``x_t`` with this noise, read detached; None: ``ã`` is
-                drawn here through the acting path (network 1's trunk alone, half the work
-                of ``features``; its kernel may round differently, which a target can afford).
+            drawn: :meth:`draw` of ``batch`` with this noise, read detached where it drew at
+                ``x_t``; None, or drawn at the decisions' observations: ``ã`` is drawn here
+                through the acting path (network 1's trunk alone, half the work of
+                ``features``; its kernel may round differently, which a target can afford).
         """
         cfg = self.config
-        if drawn is None:
+        if drawn is None or not drawn.at_obs:
             action, log_prob = self.model.act_policy(batch.obs).reparameterize(noise)
         else:
             action, log_prob = drawn.action.detach(), drawn.log_prob.detach()
