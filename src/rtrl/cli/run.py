@@ -7,6 +7,7 @@ import functools
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -110,6 +111,11 @@ def add_clock_flags(group: Any, *, training: bool) -> None:
         metavar="MS",
         help="modelled compute time per action, --clock virtual [default: 0]",
     )
+    _add_acting_flags(group, default, training)
+
+
+def _add_acting_flags(group: Any, default: Callable[[Any], Any], training: bool) -> None:
+    """``add_clock_flags``'s flags on who acts and at what priority."""
     group.add_argument(
         "--inference-workers",
         default=None,
