@@ -100,7 +100,10 @@ def test_worker_processes_run_the_checkpoint_s_policy_on_the_wall_clock(run_dir:
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     got = json.loads(result.stdout)
-    assert got["timing"]["steps"] == 200
+    # one Pendulum episode: 200 world ticks; a loop more than a period behind (a loaded
+    # machine at 10 ms) re-anchors its boundaries, so a step may span two ticks
+    assert got["timing"]["ticks"] == 200
+    assert 100 < got["timing"]["steps"] <= 200
     # decisions landed from the workers (their start, a spawn that imports torch, takes a
     # second or more of the 2 s under load)
     assert got["timing"]["action_age_steps"]["n"] > 20
